@@ -1,0 +1,86 @@
+"""The one console script, ``mapdiag``, with one subcommand per pipeline step.
+
+Each command lives in its own module exposing ``add_arguments(parser)`` and ``run(args) -> int``;
+a command body parses, calls the library function that notebooks call too, and renders the
+result. Only the chosen command's module is imported, so ``mapdiag --help`` stays fast.
+A user error (:class:`toolkit.errors.MapdiagError`, a missing file) is one line on stderr and
+exit status 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+
+#: subcommand -> (module, one-line help). CLI choices come from this dict.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "simulate": ("diagnosis.cli.simulate", "write the synthetic cross-season world (NCLT layout)"),
+    "preprocess": ("diagnosis.cli.preprocess", "turn sessions into on-disk BEV image stacks"),
+    "info": ("diagnosis.cli.info", "describe a dataset: sessions, scans, extent, places"),
+}
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mapdiag",
+        description="Find where a LiDAR map has changed and where a localizer fails.",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (_, help_text) in COMMANDS.items():
+        sub.add_parser(name, help=help_text, add_help=False)
+    return parser
+
+
+def _command_parser(name: str) -> argparse.ArgumentParser:
+    module = importlib.import_module(COMMANDS[name][0])
+    parser = argparse.ArgumentParser(prog=f"mapdiag {name}", description=COMMANDS[name][1])
+    module.add_arguments(parser)
+    return parser
+
+
+def _configure_logging(verbose: bool, quiet: bool) -> None:
+    level = logging.DEBUG if verbose else logging.WARNING if quiet else logging.INFO
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from toolkit.errors import MapdiagError
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    top = _parser()
+    # Split "mapdiag [global flags] COMMAND [command flags]".
+    globals_, rest = [], argv
+    while rest and rest[0].startswith("-") and rest[0] not in ("-h", "--help"):
+        globals_.append(rest[0])
+        rest = rest[1:]
+    if not rest or rest[0] in ("-h", "--help"):
+        top.print_help()
+        return 0 if rest else 2
+    name = rest[0]
+    if name not in COMMANDS:
+        top.error(f"unknown command {name!r}; choose from {', '.join(COMMANDS)}")
+    flags = top.parse_args([*globals_, name])
+    _configure_logging(flags.verbose, flags.quiet)
+    parser = _command_parser(name)
+    args = parser.parse_args(rest[1:])
+    module = importlib.import_module(COMMANDS[name][0])
+    try:
+        return int(module.run(args) or 0)
+    except MapdiagError as exc:
+        print(f"mapdiag {name}: error: {exc}", file=sys.stderr)
+        return 2
+    except FileNotFoundError as exc:
+        print(f"mapdiag {name}: error: {exc.filename or exc}: file not found", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"mapdiag {name}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
