@@ -1,0 +1,99 @@
+"""What a dataset holds: sessions, scans, traversals, extent, places, skipped scans."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from toolkit.datasets import detect_format, list_sessions, open_session
+from toolkit.places import PlaceConfig, cell_of
+
+
+@dataclass
+class SessionInfo:
+    name: str
+    scans: int
+    traversals: int
+    duration_s: float
+    path_m: float
+    extent_m: tuple[float, float, float, float]  # x min, x max, y min, y max
+    cells: int
+    places: int
+    skipped: int
+    skip_reasons: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass
+class DatasetInfo:
+    root: Path
+    format: str
+    cell_m: float
+    min_images: int
+    sessions: list[SessionInfo]
+
+    def render(self) -> str:
+        lines = [
+            f"{self.root}  (format {self.format}, {len(self.sessions)} session(s), "
+            f"{self.cell_m:g} m place cells, >= {self.min_images} images per place)",
+            f"{'session':<14}{'scans':>7}{'trav':>6}{'hours':>7}{'km':>7}"
+            f"{'cells':>7}{'places':>8}{'skipped':>9}  extent x / y [m]",
+        ]
+        for s in self.sessions:
+            x0, x1, y0, y1 = s.extent_m
+            lines.append(
+                f"{s.name:<14}{s.scans:>7}{s.traversals:>6}{s.duration_s / 3600:>7.2f}"
+                f"{s.path_m / 1000:>7.2f}{s.cells:>7}{s.places:>8}{s.skipped:>9}  "
+                f"[{x0:.0f}, {x1:.0f}] / [{y0:.0f}, {y1:.0f}]"
+            )
+            for reason, n in sorted(s.skip_reasons.items()):
+                lines.append(f"{'':<14}skipped {n}: {reason}")
+        return "\n".join(lines)
+
+
+def describe(
+    data: str | Path,
+    *,
+    format: str | None = None,
+    cell_m: float = 40.0,
+    min_images: int = 20,
+    check: bool = False,
+) -> DatasetInfo:
+    """Summarise every session under ``data`` (``check=True`` reads every scan)."""
+    data = Path(data)
+    format = format or detect_format(data)
+    config = PlaceConfig(cell_m=cell_m, min_images=min_images)
+    infos = []
+    for name in list_sessions(format, data):
+        session = open_session(format, data, name)
+        if check:
+            for _ in session:
+                pass
+        xy = session.positions[:, :2]
+        steps = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+        jumps = np.diff(session.traversals) > 0
+        _, counts = np.unique(cell_of(xy, config), axis=0, return_counts=True)
+        reasons: dict[str, int] = {}
+        for s in session.skipped:
+            reasons[s.reason] = reasons.get(s.reason, 0) + 1
+        infos.append(
+            SessionInfo(
+                name=name,
+                scans=len(session),
+                traversals=int(session.traversals.max()) + 1,
+                duration_s=float(session.stamps[-1] - session.stamps[0]) / 1e6,
+                path_m=float(steps[~jumps].sum()),
+                extent_m=(
+                    float(xy[:, 0].min()),
+                    float(xy[:, 0].max()),
+                    float(xy[:, 1].min()),
+                    float(xy[:, 1].max()),
+                ),
+                cells=len(counts),
+                places=int((counts >= min_images).sum()),
+                skipped=len(session.skipped),
+                skip_reasons=reasons,
+            )
+        )
+    return DatasetInfo(data, format, cell_m, min_images, infos)
