@@ -68,3 +68,4 @@ def test_interpolation_degenerate_tables(n: int) -> None:
     poses = np.stack([np.eye(4)] * n) if n else np.zeros((0, 4, 4))
     out, valid = interpolate_poses(stamps, poses, np.array([0.0]))
     assert valid.tolist() == [n == 1]
+    assert np.allclose(out[0], np.eye(4)) if n == 1 else np.isnan(out[0]).all()
