@@ -1,0 +1,281 @@
+"""Training infrastructure shared by the classifier and the descriptor.
+
+What every training run gets from here: one ``set_seed``; ``--device auto|cpu|cuda``;
+``torchrun`` support (DistributedDataParallel, gloo on CPU, nccl on GPU) with the *global* batch
+split over ranks, so 1 and N processes see the same samples per step; data order and
+augmentation drawn from ``(seed, epoch)`` alone, so resuming at an epoch boundary reproduces an
+uninterrupted run exactly; a progress bar with running losses; ``metrics.csv`` per epoch; an
+atomic ``last`` checkpoint every epoch and a ``best`` one chosen on a validation metric.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import logging
+import os
+import random
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, Protocol
+
+import numpy as np
+import torch
+import torch.distributed as torch_dist
+
+from toolkit.checkpoint import load_checkpoint, read_header, save_checkpoint
+from toolkit.config import param
+from toolkit.errors import ConfigError
+from toolkit.io import write_text
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = param(20, "passes over the training images")
+    batch_size: int = param(32, "global batch size (split evenly over torchrun ranks)")
+    seed: int = param(0, "seed of every random choice (init, order, augmentation)")
+    device: Literal["auto", "cpu", "cuda"] = param("auto", "auto = cuda when present")
+    threads: int = param(0, "torch CPU threads per process (0 = torch's default)")
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ValueError("epochs and batch_size must be >= 1")
+
+
+def set_seed(seed: int) -> None:
+    """Seed Python, numpy and torch, and ask torch for deterministic kernels."""
+    random.seed(seed)
+    np.random.seed(seed % (2**32))  # noqa: NPY002 (legacy global RNG, for third-party code)
+    torch.manual_seed(seed)
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    if torch.backends.cudnn.is_available():
+        torch.backends.cudnn.benchmark = False
+        torch.backends.cudnn.deterministic = True
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` -> CUDA when available, else CPU; ``cuda`` without a GPU is a clear error."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("--device cuda was asked for, but torch sees no CUDA device")
+    if name not in ("cpu", "cuda"):
+        raise ConfigError(f"unknown device {name!r}; use auto, cpu or cuda")
+    return torch.device(name)
+
+
+@dataclass(frozen=True)
+class Dist:
+    """Where this process stands in a (possibly single-process) run."""
+
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+    @property
+    def active(self) -> bool:
+        return self.world_size > 1
+
+
+def init_distributed(device: torch.device) -> Dist:
+    """Join the ``torchrun`` process group when launched by it; a no-op otherwise."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return Dist()
+    rank = int(os.environ["RANK"])
+    local = int(os.environ.get("LOCAL_RANK", "0"))
+    if not torch_dist.is_initialized():
+        backend = "nccl" if device.type == "cuda" else "gloo"
+        if device.type == "cuda":
+            torch.cuda.set_device(local)
+        torch_dist.init_process_group(backend=backend)
+    return Dist(rank, world, local)
+
+
+def process_device(config: TrainConfig, dist: Dist | None = None) -> torch.device:
+    device = resolve_device(config.device)
+    if device.type == "cuda" and dist is not None and dist.active:
+        return torch.device("cuda", dist.local_rank)
+    return device
+
+
+def epoch_generator(seed: int, epoch: int, stream: int = 0) -> torch.Generator:
+    """The generator for one epoch's order/augmentation: a function of (seed, epoch) only."""
+    return torch.Generator().manual_seed(seed * 1_000_003 + epoch * 101 + stream)
+
+
+def epoch_batches(
+    n: int, batch_size: int, generator: torch.Generator, dist: Dist, drop_last: bool = True
+) -> Iterator[np.ndarray]:
+    """Indices of this rank's share of each global batch of a random permutation of ``n``.
+
+    Every rank draws the same permutation; global batch ``b`` is split into ``world_size``
+    contiguous shares, so the union over ranks is exactly the single-process batch.
+    """
+    if batch_size % dist.world_size:
+        raise ConfigError(
+            f"global batch {batch_size} does not split over {dist.world_size} processes"
+        )
+    order = torch.randperm(n, generator=generator).numpy()
+    share = batch_size // dist.world_size
+    stop = (n // batch_size) * batch_size if drop_last else n
+    if stop == 0:
+        raise ConfigError(f"{n} training samples are fewer than one batch of {batch_size}")
+    for start in range(0, stop, batch_size):
+        batch = order[start : start + batch_size]
+        yield batch[dist.rank * share : (dist.rank + 1) * share]
+
+
+def all_reduce_mean(values: dict[str, float], dist: Dist) -> dict[str, float]:
+    """Average scalar logs over ranks (for the printed losses only)."""
+    if not dist.active or not values:
+        return values
+    keys = sorted(values)
+    t = torch.tensor([values[k] for k in keys], dtype=torch.float64)
+    torch_dist.all_reduce(t)
+    return {k: float(v) / dist.world_size for k, v in zip(keys, t.tolist())}
+
+
+class RunningMean:
+    """Running means of named losses, for the progress bar and the epoch's CSV row."""
+
+    def __init__(self) -> None:
+        self.sums: dict[str, float] = {}
+        self.count = 0
+
+    def update(self, values: dict[str, float]) -> None:
+        for k, v in values.items():
+            self.sums[k] = self.sums.get(k, 0.0) + float(v)
+        self.count += 1
+
+    def means(self) -> dict[str, float]:
+        return {k: v / max(self.count, 1) for k, v in self.sums.items()}
+
+
+class Trainable(Protocol):
+    """What :func:`fit` drives: one model's training, in epochs."""
+
+    def state(self) -> dict[str, Any]:
+        """Nested state dicts (models, optimizers, schedulers) to checkpoint."""
+
+    def load_state(self, state: dict[str, Any]) -> None: ...
+
+    def train_epoch(self, epoch: int, progress: bool) -> dict[str, float]:
+        """One epoch; returns the mean training losses (this rank's)."""
+
+    def validate(self) -> dict[str, float]:
+        """Validation metrics on the validation split (never on test sessions)."""
+
+
+@dataclass
+class FitResult:
+    run_dir: Path
+    best_path: Path
+    last_path: Path
+    best_epoch: int
+    best_metric: float
+    history: list[dict[str, float]]
+
+
+def read_metrics(path: Path) -> list[dict[str, float]]:
+    if not path.exists():
+        return []
+    with path.open() as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def write_metrics(path: Path, rows: list[dict[str, float]]) -> None:
+    keys: list[str] = []
+    for row in rows:
+        keys += [k for k in row if k not in keys]
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=keys)
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+    write_text(path, buf.getvalue())
+
+
+def fit(
+    task: Trainable,
+    run_dir: str | Path,
+    *,
+    epochs: int,
+    select_metric: str,
+    select_mode: Literal["max", "min"],
+    header: dict[str, Any],
+    dist: Dist | None = None,
+    resume: bool = False,
+    progress: bool = True,
+) -> FitResult:
+    """Train ``task`` for ``epochs`` with per-epoch checkpoints in ``run_dir``.
+
+    ``run_dir/last.safetensors`` is written after every epoch and ``best.safetensors`` when
+    ``select_metric`` (from :meth:`Trainable.validate`) improves. With ``resume=True`` training
+    continues after the last completed epoch and reaches the same weights as an uninterrupted
+    run. Only rank 0 writes files.
+    """
+    dist = dist or Dist()
+    run_dir = Path(run_dir)
+    last_path, best_path = run_dir / "last.safetensors", run_dir / "best.safetensors"
+    metrics_path = run_dir / "metrics.csv"
+    start, best_epoch = 0, -1
+    best = -np.inf if select_mode == "max" else np.inf
+    history: list[dict[str, float]] = []
+    if resume and last_path.exists():
+        states, saved = load_checkpoint(last_path)
+        if saved.get("config") != header.get("config"):
+            raise ConfigError(
+                f"{last_path}: --resume with a different configuration than the checkpoint's"
+            )
+        task.load_state(states)
+        start = int(saved["epoch"]) + 1
+        best, best_epoch = float(saved["best_metric"]), int(saved["best_epoch"])
+        history = [r for r in read_metrics(metrics_path) if r["epoch"] < start]
+        log.info("resuming %s after epoch %d", run_dir, start - 1)
+    elif resume:
+        log.info("no checkpoint in %s; starting from scratch", run_dir)
+    better = (lambda a, b: a > b) if select_mode == "max" else (lambda a, b: a < b)
+
+    for epoch in range(start, epochs):
+        t0 = time.perf_counter()
+        losses = all_reduce_mean(task.train_epoch(epoch, progress and dist.is_main), dist)
+        val = task.validate()
+        if select_metric not in val:
+            raise ConfigError(f"validation returned {sorted(val)}, not {select_metric!r}")
+        row = {"epoch": float(epoch), **losses, **val, "seconds": time.perf_counter() - t0}
+        history.append(row)
+        improved = better(val[select_metric], best)
+        if improved:
+            best, best_epoch = float(val[select_metric]), epoch
+        if dist.is_main:
+            meta = {
+                **header,
+                "epoch": epoch,
+                "best_metric": best,
+                "best_epoch": best_epoch,
+                "select_metric": select_metric,
+                "metrics": row,
+            }
+            state = task.state()
+            if improved:
+                save_checkpoint(best_path, {"model": state["model"]}, meta)
+            save_checkpoint(last_path, state, meta)
+            write_metrics(metrics_path, history)
+        shown = ", ".join(f"{k} {v:.4g}" for k, v in row.items() if k != "epoch")
+        log.info("epoch %d/%d: %s", epoch + 1, epochs, shown)
+    if dist.active:
+        torch_dist.barrier()
+    if start >= epochs and last_path.exists():
+        saved = read_header(last_path)
+        best, best_epoch = float(saved["best_metric"]), int(saved["best_epoch"])
+        history = read_metrics(metrics_path)
+    return FitResult(run_dir, best_path, last_path, best_epoch, best, history)
