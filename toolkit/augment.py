@@ -103,4 +103,4 @@ def apply(images: torch.Tensor, params: AugmentParams) -> torch.Tensor:
 
 def scaled_sides(sides_at_256: tuple[int, ...], size: int) -> tuple[int, ...]:
     """Window sides given at the papers' 256 px, rescaled to a ``size`` px image."""
-    return tuple(max(1, int(math.floor(s * size / 256 + 0.5))) for s in sides_at_256)
+    return tuple(max(1, math.floor(s * size / 256 + 0.5)) for s in sides_at_256)

@@ -105,7 +105,7 @@ def load_checkpoint(
     header = read_header(path)
     tensors: dict[str, torch.Tensor] = {}
     with safe_open(str(path), framework="pt", device=str(device)) as f:
-        for key in f.keys():  # noqa: SIM118 (safe_open is not a mapping)
+        for key in f.keys():
             tensors[key] = f.get_tensor(key)
     structure = header.pop("structure")
     states = {name: unflatten_state(s, tensors) for name, s in structure.items()}

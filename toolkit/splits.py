@@ -54,7 +54,7 @@ def map_splits(traversals: np.ndarray, valid: np.ndarray, config: SplitConfig) -
     is_test = np.isin(traversals, test_ids)
     pool = np.flatnonzero(~is_test & valid)
     rng = np.random.default_rng(config.seed)
-    n_val = max(1, int(round(config.val_fraction * len(pool))))
+    n_val = max(1, round(config.val_fraction * len(pool)))
     val = np.sort(rng.choice(pool, size=n_val, replace=False))
     train = np.setdiff1d(pool, val)
     if len(train) == 0:
