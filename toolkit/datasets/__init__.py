@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from toolkit.datasets import nclt
+from toolkit.datasets import kitti, mulran, nclt, pcd
 from toolkit.errors import ConfigError, DatasetError
 from toolkit.scan import Session
 
@@ -29,6 +29,11 @@ class Reader:
 
 READERS: dict[str, Reader] = {
     "nclt": Reader(nclt.open_nclt, nclt.list_sessions, "NCLT velodyne_sync + ground_truth CSV"),
+    "kitti": Reader(kitti.open_kitti, kitti.list_sessions, "KITTI odometry velodyne/*.bin + poses"),
+    "mulran": Reader(
+        mulran.open_mulran, mulran.list_sessions, "MulRan Ouster/*.bin + global_pose.csv"
+    ),
+    "pcd": Reader(pcd.open_pcd, pcd.list_sessions, "folder of .pcd/.ply clouds + a pose file"),
 }
 
 

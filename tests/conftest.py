@@ -1,0 +1,38 @@
+"""Shared fixtures. Real LiDAR samples live outside the repository (their licences differ):
+``<project>/../shared/data`` by default, or ``$MAPDIAG_SHARED_DATA``; tests that need them skip
+with the reason when they are absent (a user's own checkout)."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+SHARED_DATA = Path(os.environ.get("MAPDIAG_SHARED_DATA", PROJECT_ROOT.parent / "shared" / "data"))
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    """The real-data folder, or skip: the tests that use it need real sensor files."""
+    if not SHARED_DATA.is_dir():
+        pytest.skip(
+            f"real data folder {SHARED_DATA} not found (set MAPDIAG_SHARED_DATA to a copy of "
+            "shared/data to run the real-data tests)"
+        )
+    return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def shared_path(shared_data: Path) -> Callable[[str], Path]:
+    """``shared_path("kitti09_seq09_f3_f10-14")``: a path under the real-data folder, or skip."""
+
+    def get(relative: str) -> Path:
+        path = shared_data / relative
+        if not path.exists():
+            pytest.skip(f"real data {path} not found (shared/data is incomplete)")
+        return path
+
+    return get
