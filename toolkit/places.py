@@ -9,12 +9,14 @@ place list and their ranks are comparable. Poses outside every class get label `
 from __future__ import annotations
 
 import csv
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from toolkit.config import param
+from toolkit.config import from_dict, param, to_dict
 from toolkit.errors import DatasetError
 from toolkit.io import write_text
 
@@ -107,6 +109,26 @@ class PlaceTable:
         table_keys = _cell_key(self.cells)  # sorted, since cells are sorted lexicographically
         pos = np.searchsorted(table_keys, query).clip(0, len(table_keys) - 1)
         return np.where(table_keys[pos] == query, pos, -1).astype(np.int64)
+
+    def to_header(self) -> dict[str, Any]:
+        """JSON-able form, stored in checkpoints so a model carries its place list."""
+        return {
+            "place_config": to_dict(self.config),
+            "place_cells": self.cells.tolist(),
+            "place_counts": self.counts.tolist(),
+        }
+
+    @classmethod
+    def from_header(cls, header: Mapping[str, Any]) -> PlaceTable:
+        return cls(
+            from_dict(PlaceConfig, header["place_config"]),
+            np.asarray(header["place_cells"], dtype=np.int64).reshape(-1, 2),
+            np.asarray(header["place_counts"], dtype=np.int64),
+        )
+
+    def same_places(self, other: PlaceTable) -> bool:
+        """Whether two tables define the same classes on the same grid."""
+        return self.config == other.config and np.array_equal(self.cells, other.cells)
 
     def save(self, path: str | Path) -> Path:
         """Write the table as CSV (one header line of grid parameters, then one row per class)."""
