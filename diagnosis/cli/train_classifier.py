@@ -1,0 +1,36 @@
+"""``mapdiag train-classifier STACKS --out RUN``: train the place classifier localizer."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from diagnosis.classifier import ClassifierConfig
+    from toolkit.config import add_arguments as add_config
+
+    parser.add_argument("stacks", type=Path, help="output folder of `mapdiag preprocess`")
+    parser.add_argument("--out", type=Path, required=True, help="run folder (checkpoints, CSV)")
+    parser.add_argument("--resume", action="store_true", help="continue an interrupted run")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_config(parser, ClassifierConfig)
+
+
+def run(args: argparse.Namespace) -> int:
+    from diagnosis.classifier import ClassifierConfig
+    from diagnosis.train_classifier import train_classifier
+    from toolkit.config import from_args, to_dict
+    from toolkit.io import write_json
+
+    config = from_args(ClassifierConfig, args)
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_json(args.out / "config.json", to_dict(config))
+    result = train_classifier(
+        args.stacks, args.out, config, resume=args.resume, progress=not args.no_progress
+    )
+    print(
+        f"best val top-1 {result.best_metric:.3f} at epoch {result.best_epoch + 1}: "
+        f"{result.best_path}"
+    )
+    return 0
