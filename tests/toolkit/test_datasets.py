@@ -77,10 +77,12 @@ def write_pcd(root: Path, clouds: list[np.ndarray]) -> tuple[str, list[Path]]:
     paths = []
     (root / name).mkdir()
     for k, c in enumerate(clouds):
-        cloud = o3d.t.geometry.PointCloud(o3d.core.Tensor(c[:, :3]))
-        cloud.point.intensity = o3d.core.Tensor(c[:, 3:4])
+        cloud = o3d.t.geometry.PointCloud(
+            o3d.core.Tensor.from_numpy(np.ascontiguousarray(c[:, :3]))
+        )
+        cloud.point.intensity = o3d.core.Tensor.from_numpy(np.ascontiguousarray(c[:, 3:4]))
         path = root / name / f"full{k}.pcd"
-        o3d.t.io.write_point_cloud(str(path), cloud)
+        o3d.t.io.write_point_cloud(path, cloud)
         paths.append(path)
     blocks = []
     for k, t in enumerate(STAMPS_US):

@@ -121,6 +121,8 @@ def read_velodyne_hits(path: Path | str) -> Iterator[tuple[int, np.ndarray]]:
     ``count`` records in the ``velodyne_sync`` layout.
     """
     path = Path(path)
+    if path.stat().st_size == 0:  # np.memmap refuses empty files with a message naming none
+        raise ScanError(path, "empty file (no packets)")
     data = np.memmap(path, dtype=np.uint8, mode="r")
     head = np.dtype([("magic", "<u2", 4), ("count", "<u4"), ("utime", "<u8"), ("pad", "u1", 4)])
     pos = 0

@@ -169,7 +169,9 @@ def find_pose_file(root: Path, name: str, pose_file: str | Path | None) -> Path:
             if (folder / n).is_file():
                 return folder / n
         globbed = sorted(
-            p for p in folder.iterdir() if re.fullmatch(r".*pose.*\.(txt|csv)", p.name, re.I)
+            p
+            for p in folder.iterdir()
+            if p.is_file() and re.fullmatch(r".*pose.*\.(txt|csv)", p.name, re.I)
         )
         if len(globbed) == 1:
             return globbed[0]
