@@ -8,18 +8,28 @@ convention NCLT's ground truth uses).
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation, Slerp
 
 
-def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """``[3, 3]`` rotation ``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (radians)."""
+def rpy_to_matrix(roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike) -> np.ndarray:
+    """Rotation ``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (radians): ``[3, 3]``, or ``[..., 3, 3]``
+    for arrays of angles."""
     cr, sr = np.cos(roll), np.sin(roll)
     cp, sp = np.cos(pitch), np.sin(pitch)
     cy, sy = np.cos(yaw), np.sin(yaw)
-    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    return rz @ ry @ rx
+    cr, sr, cp, sp, cy, sy = np.broadcast_arrays(cr, sr, cp, sp, cy, sy)
+    out = np.empty((*cr.shape, 3, 3))
+    out[..., 0, 0] = cy * cp
+    out[..., 0, 1] = cy * sp * sr - sy * cr
+    out[..., 0, 2] = cy * sp * cr + sy * sr
+    out[..., 1, 0] = sy * cp
+    out[..., 1, 1] = sy * sp * sr + cy * cr
+    out[..., 1, 2] = sy * sp * cr - cy * sr
+    out[..., 2, 0] = -sp
+    out[..., 2, 1] = cp * sr
+    out[..., 2, 2] = cp * cr
+    return out
 
 
 def matrix_to_rpy(rotation: np.ndarray) -> tuple[float, float, float]:
@@ -44,9 +54,15 @@ def make_pose(
 
 
 def pose_from_xyz_rpy(
-    x: float, y: float, z: float, roll: float, pitch: float, yaw: float
+    x: ArrayLike, y: ArrayLike, z: ArrayLike, roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike
 ) -> np.ndarray:
-    return make_pose(rpy_to_matrix(roll, pitch, yaw), np.array([x, y, z], dtype=np.float64))
+    """``[4, 4]`` pose (or ``[..., 4, 4]`` for arrays) from a position and Euler angles."""
+    rot = rpy_to_matrix(roll, pitch, yaw)
+    pose = np.zeros((*rot.shape[:-2], 4, 4))
+    pose[..., :3, :3] = rot
+    pose[..., 0, 3], pose[..., 1, 3], pose[..., 2, 3] = x, y, z
+    pose[..., 3, 3] = 1.0
+    return pose
 
 
 def planar_pose(x: float, y: float, yaw: float, z: float = 0.0) -> np.ndarray:
@@ -66,10 +82,18 @@ def invert(pose: np.ndarray) -> np.ndarray:
 
 
 def transform_points(pose: np.ndarray, xyz: np.ndarray) -> np.ndarray:
-    """Apply ``[4, 4]`` ``pose`` to ``[N, 3]`` points (float64 arithmetic, input dtype kept)."""
+    """Apply ``[4, 4]`` ``pose`` to ``[N, 3]`` points (float64 arithmetic, float dtype kept).
+
+    Written as nine multiply-adds over columns rather than a BLAS matmul: for a 3 x 3
+    rotation, threaded BLAS costs more in start-up than the arithmetic (4x on 2 busy cores).
+    """
     xyz = np.asarray(xyz)
-    out = xyz.astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]
-    return out.astype(xyz.dtype, copy=False) if xyz.dtype.kind == "f" else out
+    cols = [xyz[:, k].astype(np.float64) for k in range(3)]
+    out = np.empty((len(xyz), 3), dtype=xyz.dtype if xyz.dtype.kind == "f" else np.float64)
+    for i in range(3):
+        r = pose[i]
+        out[:, i] = r[0] * cols[0] + r[1] * cols[1] + r[2] * cols[2] + r[3]
+    return out
 
 
 def yaw_of(pose: np.ndarray) -> np.ndarray:

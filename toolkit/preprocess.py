@@ -51,7 +51,7 @@ class PreprocessResult:
     stacks: dict[str, ImageStack]
     places: PlaceTable
     map_session: str
-    bev: BEVConfig
+    bev: BEVConfig | None  # None for camera-image stacks
 
 
 def estimate_height_offset(session: Session, samples: int = 8) -> float:
@@ -176,7 +176,6 @@ def open_stacks(out: str | Path) -> PreprocessResult:
     cfg = read_json(cfg_path)
     stacks = {name: ImageStack(out / name) for name in cfg["sessions"]}
     bev = next(iter(stacks.values())).bev
-    assert bev is not None
     return PreprocessResult(
         out, stacks, PlaceTable.load(out / "places.csv"), cfg["map_session"], bev
     )

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from toolkit.errors import DatasetError, ScanError
-from toolkit.geometry import interpolate_poses, pose_from_xyz_rpy
+from toolkit.geometry import interpolate_poses, pose_from_xyz_rpy, transform_points
 from toolkit.scan import Session, Skipped
 
 log = logging.getLogger(__name__)
@@ -172,7 +172,7 @@ def read_groundtruth(path: Path | str) -> tuple[np.ndarray, np.ndarray]:
     if len(table) == 0:
         raise DatasetError(f"{path}: no valid ground-truth rows")
     table = table[np.argsort(table[:, 0], kind="stable")]
-    poses = np.stack([pose_from_xyz_rpy(*row[1:]) for row in table])
+    poses = pose_from_xyz_rpy(*table[:, 1:].T)
     return table[:, 0].astype(np.int64), poses
 
 
@@ -273,8 +273,10 @@ def open_nclt(
 
     def load(path: Path) -> np.ndarray:
         rec = read_velodyne_sync(path)
-        xyz = rec[:, :3].astype(np.float64) @ T_sensor_velo[:3, :3].T + T_sensor_velo[:3, 3]
-        return np.concatenate([xyz.astype(np.float32), rec[:, 3:4]], axis=1)
+        out = np.empty((len(rec), 4), dtype=np.float32)
+        out[:, :3] = transform_points(T_sensor_velo, rec[:, :3])
+        out[:, 3] = rec[:, 3]
+        return out
 
     def load_labels(path: Path) -> np.ndarray | None:
         ids = object_ids_path(path)

@@ -1,0 +1,202 @@
+"""The classifier localizer (seeds 000/001): a CNN place classifier over the place grid.
+
+Backbones by name in :data:`BACKBONES` (``small`` for CPU, ``resnet18``, ``vgg16`` as in the
+papers), all taking single- or multi-channel images of any size. Weights come only from a
+local file (``weights=PATH``); nothing is ever downloaded.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+import torchvision
+from torch import nn
+
+from diagnosis.localizer import check_images
+from toolkit.augment import AugmentConfig
+from toolkit.checkpoint import CheckpointError, load_checkpoint, load_weights_file
+from toolkit.config import from_dict, param
+from toolkit.places import PlaceTable
+from toolkit.splits import SplitConfig
+from toolkit.training import TrainConfig, resolve_device
+
+
+@dataclass(frozen=True)
+class ClassifierConfig:
+    backbone: Literal["small", "resnet18", "vgg16"] = param(
+        "small", "network: small (CPU default), resnet18, vgg16 (the papers')"
+    )
+    width: int = param(32, "small CNN: channels of the first block (doubles per block)")
+    norm: Literal["group", "batch"] = param(
+        "group", "small CNN normalisation (group: identical 1- and N-process CPU training)"
+    )
+    dropout: float = param(0.3, "dropout before the classifier layers")
+    optimizer: Literal["sgd", "adam"] = param("sgd", "optimizer (the papers: SGD)")
+    lr: float = param(1e-2, "learning rate (the papers fine-tune pretrained VGG16 at 1e-4)")
+    momentum: float = param(0.9, "SGD momentum (the papers: 0.9)")
+    weight_decay: float = param(5e-4, "L2 weight decay")
+    lr_step_epochs: int = param(0, "halve the learning rate every N epochs (0: cosine decay)")
+    weights: str | None = param(None, "local weights file to start from (never downloaded)")
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=12, batch_size=32))
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    split: SplitConfig = field(default_factory=SplitConfig)
+
+
+def _norm(kind: str, channels: int) -> nn.Module:
+    if kind == "batch":
+        return nn.BatchNorm2d(channels)
+    return nn.GroupNorm(min(8, channels), channels)
+
+
+class SmallCNN(nn.Module):
+    """A light CPU classifier: a stride-2 5x5 stem, four 3x3 conv blocks, a two-layer head.
+
+    Every block is conv, norm, ReLU and (but the last) 2x2 max pooling; at 128 px the
+    features are 4 x 4 x ``8 * width`` (about 55 M multiply-adds per image at width 32). The
+    head pools to 4 x 4 before the linear layers, keeping the coarse layout that tells places
+    apart (a global average would discard it), whatever the input size.
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        num_classes: int,
+        width: int = 32,
+        norm: str = "group",
+        dropout: float = 0.3,
+    ) -> None:
+        super().__init__()
+        layers: list[nn.Module] = [
+            nn.Conv2d(in_channels, width, 5, stride=2, padding=2, bias=False),
+            _norm(norm, width),
+            nn.ReLU(inplace=True),
+            nn.MaxPool2d(2),
+        ]
+        chans = [width, 2 * width, 4 * width, 4 * width, 8 * width]
+        for k, (c_in, c_out) in enumerate(zip(chans[:-1], chans[1:])):
+            layers += [
+                nn.Conv2d(c_in, c_out, 3, padding=1, bias=False),
+                _norm(norm, c_out),
+                nn.ReLU(inplace=True),
+            ]
+            if k < len(chans) - 2:
+                layers.append(nn.MaxPool2d(2))
+        self.features = nn.Sequential(*layers)
+        self.head = nn.Sequential(
+            nn.AdaptiveAvgPool2d(4),
+            nn.Flatten(),
+            nn.Dropout(dropout),
+            nn.Linear(chans[-1] * 16, 256),
+            nn.ReLU(inplace=True),
+            nn.Dropout(dropout),
+            nn.Linear(256, num_classes),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head(self.features(x))
+
+
+def _resnet18(in_channels: int, num_classes: int, config: ClassifierConfig) -> nn.Module:
+    net = torchvision.models.resnet18(weights=None, num_classes=num_classes)
+    net.conv1 = nn.Conv2d(in_channels, 64, 7, stride=2, padding=3, bias=False)
+    return net
+
+
+def _vgg16(in_channels: int, num_classes: int, config: ClassifierConfig) -> nn.Module:
+    net = torchvision.models.vgg16(weights=None, num_classes=num_classes)
+    net.features[0] = nn.Conv2d(in_channels, 64, 3, padding=1)
+    return net
+
+
+def _small(in_channels: int, num_classes: int, config: ClassifierConfig) -> nn.Module:
+    return SmallCNN(in_channels, num_classes, config.width, config.norm, config.dropout)
+
+
+#: backbone name -> builder(in_channels, num_classes, config).
+BACKBONES: dict[str, Callable[[int, int, ClassifierConfig], nn.Module]] = {
+    "small": _small,
+    "resnet18": _resnet18,
+    "vgg16": _vgg16,
+}
+
+
+def build_model(config: ClassifierConfig, in_channels: int, num_classes: int) -> nn.Module:
+    """The classifier network, optionally initialised from a local weights file.
+
+    Layers whose shapes differ from the file (first conv for 1-channel input, the classifier
+    for a new place list) keep their fresh initialisation; the rest is loaded.
+    """
+    model = BACKBONES[config.backbone](in_channels, num_classes, config)
+    if config.weights:
+        loaded = load_weights_file(config.weights)
+        own = model.state_dict()
+        fitting = {k: v for k, v in loaded.items() if k in own and own[k].shape == v.shape}
+        if not fitting:
+            raise CheckpointError(f"{config.weights}: no tensor fits the {config.backbone} model")
+        model.load_state_dict(fitting, strict=False)
+    return model
+
+
+class ClassifierLocalizer:
+    """A trained place classifier behind the localizer protocol.
+
+    Args:
+        model: network mapping ``[B, C, H, W]`` to logits ``[B, P]``.
+        place_table: the place classes (column ``k`` of the PDV is class ``k``).
+        input_shape: ``(C, H, W)``.
+        device: where to run.
+        batch_size: images per forward pass (bounds memory).
+    """
+
+    def __init__(
+        self,
+        model: nn.Module,
+        place_table: PlaceTable,
+        input_shape: tuple[int, int, int],
+        device: torch.device | str = "cpu",
+        batch_size: int = 256,
+    ) -> None:
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.place_table = place_table
+        self._input_shape = tuple(int(s) for s in input_shape)
+        self.batch_size = batch_size
+
+    @property
+    def places(self) -> np.ndarray:
+        return self.place_table.ids
+
+    @property
+    def input_shape(self) -> tuple[int, int, int]:
+        return self._input_shape  # type: ignore[return-value]
+
+    @torch.no_grad()
+    def logits(self, images: torch.Tensor) -> torch.Tensor:
+        check_images(images, self.input_shape)
+        outs = [
+            self.model(images[i : i + self.batch_size].to(self.device, torch.float32))
+            for i in range(0, len(images), self.batch_size)
+        ]
+        return torch.cat(outs) if outs else torch.zeros(0, len(self.places))
+
+    def predict(self, images: torch.Tensor) -> torch.Tensor:
+        """PDV ``[B, P]``: softmax of the logits."""
+        return torch.softmax(self.logits(images).float(), dim=1).cpu()
+
+    @classmethod
+    def load(cls, path: str | Path, device: str = "auto") -> ClassifierLocalizer:
+        """Rebuild from a checkpoint written by training (``best.safetensors``)."""
+        states, header = load_checkpoint(path)
+        if header.get("kind") != "classifier":
+            raise CheckpointError(f"{path}: not a classifier checkpoint ({header.get('kind')})")
+        config = from_dict(ClassifierConfig, {**header["config"], "weights": None})
+        table = PlaceTable.from_header(header)
+        shape = tuple(header["input_shape"])
+        model = build_model(config, shape[0], len(table))
+        model.load_state_dict(states["model"])
+        return cls(model, table, shape, resolve_device(device))  # type: ignore[arg-type]

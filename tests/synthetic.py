@@ -1,0 +1,116 @@
+"""Small synthetic image stacks for unit tests (no simulator, no LiDAR): each place has its own
+random pattern of blobs, each image is that pattern slightly shifted with noise, so a model
+that learns anything beats chance quickly."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from toolkit.geometry import planar_pose
+from toolkit.io import write_json
+from toolkit.stacks import STACK_VERSION, ImageStack, write_table
+
+
+def write_stack(
+    out: Path,
+    images: np.ndarray,
+    poses: np.ndarray,
+    traversals: np.ndarray,
+    places: np.ndarray,
+    session: str = "synthetic",
+) -> ImageStack:
+    """Write an :class:`ImageStack` folder from arrays (uint8 images ``[N, C, H, W]``)."""
+    out.mkdir(parents=True, exist_ok=True)
+    np.save(out / "images.npy", images.astype(np.uint8), allow_pickle=False)
+    np.save(out / "poses.npy", poses, allow_pickle=False)
+    n = len(images)
+    stamps = np.arange(n, dtype=np.int64) * 1_000_000 + traversals.astype(np.int64) * 10**9
+    write_table(out / "table.csv", poses, stamps, traversals, np.arange(n), places)
+    write_json(
+        out / "meta.json",
+        {
+            "version": STACK_VERSION,
+            "params": {},
+            "bev": None,
+            "source": {"session": session, "format": "synthetic"},
+            "count": n,
+            "skipped": [],
+        },
+    )
+    return ImageStack(out)
+
+
+def place_pattern_stack(
+    out: Path,
+    *,
+    n_places: int = 4,
+    per_place: int = 12,
+    traversals: int = 3,
+    shape: tuple[int, int, int] = (1, 32, 32),
+    seed: int = 0,
+    noise: float = 0.1,
+    session: str = "synthetic",
+) -> ImageStack:
+    """Places on a line 40 m apart; ``per_place`` images per place and traversal."""
+    rng = np.random.default_rng(seed)
+    c, h, w = shape
+    patterns = (rng.random((n_places, c, h, w)) < 0.15).astype(np.float32)
+    images, poses, trav, places = [], [], [], []
+    for t in range(traversals):
+        for p in range(n_places):
+            for k in range(per_place):
+                shift = rng.integers(-1, 2, size=2)
+                img = np.roll(patterns[p], tuple(shift), axis=(1, 2))
+                img = np.clip(img + noise * rng.standard_normal(img.shape), 0, 1)
+                images.append(np.rint(img * 255).astype(np.uint8))
+                x = 40.0 * p + 20.0 + (k - per_place / 2) * 2.0
+                poses.append(planar_pose(x, 20.0 + 0.5 * t, 0.0))
+                trav.append(t)
+                places.append(p)
+    return write_stack(
+        out, np.stack(images), np.stack(poses), np.array(trav), np.array(places), session
+    )
+
+
+def synthetic_stacks(
+    out: Path,
+    *,
+    n_places: int = 4,
+    per_place: int = 12,
+    traversals: int = 3,
+    shape: tuple[int, int, int] = (1, 32, 32),
+    seed: int = 0,
+) -> Path:
+    """A preprocess-style folder: a map session (several traversals), a query session, the
+    place table and config.json, readable with :func:`toolkit.preprocess.open_stacks`."""
+    from toolkit.io import write_json
+    from toolkit.places import PlaceConfig, PlaceTable
+
+    map_stack = place_pattern_stack(
+        out / "map",
+        n_places=n_places,
+        per_place=per_place,
+        traversals=traversals,
+        shape=shape,
+        seed=seed,
+        session="map",
+    )
+    place_pattern_stack(
+        out / "query",
+        n_places=n_places,
+        per_place=per_place,
+        traversals=1,
+        shape=shape,
+        seed=seed,
+        noise=0.2,
+        session="query",
+    )
+    table = PlaceTable.build(map_stack.xy, PlaceConfig(min_images=1))
+    table.save(out / "places.csv")
+    write_json(
+        out / "config.json",
+        {"data": None, "format": "synthetic", "sessions": ["map", "query"], "map_session": "map"},
+    )
+    return out
