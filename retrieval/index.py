@@ -1,0 +1,319 @@
+"""The descriptor database: a faiss index plus what each database item is (pose, place, source).
+
+Seed 002 answers a query with the database descriptor at the smallest L1 distance and takes
+its pose as the coarse pose, so the default index is exact ``IndexFlat`` with
+``METRIC_L1``. Large databases switch to ``IndexIVFFlat`` (faiss supports ``METRIC_L1`` on
+IVF: the coarse quantizer is an L1 ``IndexFlat``, the lists are scanned with L1; only the
+k-means that places the list centroids is L2, which costs recall, not correctness).
+
+``search`` always returns *distances* (smaller = closer) in the metric's own unit, whatever
+faiss returns natively: L1 = ``sum |a - b|``; L2 = Euclidean ``||a - b||`` (faiss returns the
+square); ``ip`` = ``1 - a.b`` (cosine distance for L2-normalised descriptors; faiss returns the
+similarity). So a temperature or a margin means the same thing under every metric.
+
+On disk (one folder, written by :meth:`DescriptorIndex.save`)::
+
+    index.faiss      faiss.write_index (never pickled)
+    poses.npy        float64 [N, 4, 4] T_world_sensor of each database item
+    places.npy       int64 [N] place class id (-1: outside every class)
+    sessions.npy     int64 [N] position in header["sessions"] of the item's source session
+    image_index.npy  int64 [N] index of the item in its session's image stack
+    stamps.npy       int64 [N] microseconds;  traversals.npy  int64 [N]
+    header.json      version, the index config, kind/metric actually used, dim, count, session
+                     names, and whatever the builder recorded about the descriptor (checkpoint
+                     path, its config, input shape, temperature); written last
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from toolkit.config import from_dict, param, to_dict
+from toolkit.errors import ConfigError, DatasetError
+from toolkit.io import atomic_path, read_json, read_npy, write_json, write_npy
+
+log = logging.getLogger(__name__)
+
+INDEX_VERSION = 1
+Metric = Literal["l1", "l2", "ip"]
+Kind = Literal["flat", "ivf", "auto"]
+_ARRAYS = ("poses", "places", "sessions", "image_index", "stamps", "traversals")
+
+
+@dataclass(frozen=True)
+class IndexConfig:
+    metric: Literal["l1", "l2", "ip"] = param(
+        "l1", "distance: l1 (seed 002), l2 (Euclidean) or ip (1 - dot)"
+    )
+    kind: Literal["flat", "ivf", "auto"] = param(
+        "auto", "flat (exact), ivf (inverted lists), auto (ivf above ivf_min_size)"
+    )
+    ivf_min_size: int = param(50_000, "auto picks IVF from this many database items on")
+    nlist: int | None = param(None, "IVF lists (default: 4 sqrt(N), at least 39 items per list)")
+    nprobe: int = param(16, "IVF lists scanned per query (benchmarks/bench_faiss.py tunes it)")
+    seed: int = param(0, "seed of the IVF k-means")
+
+    def __post_init__(self) -> None:
+        if self.nprobe < 1:
+            raise ValueError(f"nprobe must be >= 1, got {self.nprobe}")
+        if self.nlist is not None and self.nlist < 1:
+            raise ValueError(f"nlist must be >= 1, got {self.nlist}")
+        if self.ivf_min_size < 1:
+            raise ValueError(f"ivf_min_size must be >= 1, got {self.ivf_min_size}")
+
+
+def resolve_kind(config: IndexConfig, n: int) -> Literal["flat", "ivf"]:
+    """The index kind ``config`` asks for on ``n`` items ("auto" -> IVF from ``ivf_min_size``)."""
+    if config.kind == "auto":
+        return "ivf" if n >= config.ivf_min_size else "flat"
+    return config.kind
+
+
+def default_nlist(n: int) -> int:
+    """``4 sqrt(N)`` lists (the usual faiss rule), capped so each list trains on >= 39 items.
+
+    faiss warns below 39 training points per centroid: k-means then places centroids poorly.
+    """
+    return max(1, min(int(4 * math.sqrt(n)), n // 39))
+
+
+def _faiss_metric(faiss: Any, metric: Metric) -> int:
+    return {"l1": faiss.METRIC_L1, "l2": faiss.METRIC_L2, "ip": faiss.METRIC_INNER_PRODUCT}[metric]
+
+
+def _as_vectors(x: np.ndarray, name: str, dim: int | None = None) -> np.ndarray:
+    x = np.asarray(x)
+    if x.ndim != 2 or x.shape[0] == 0 or x.shape[1] == 0:
+        raise ValueError(f"{name} must be a non-empty [N, dim] array, got shape {x.shape}")
+    if dim is not None and x.shape[1] != dim:
+        raise ValueError(f"{name} have dim {x.shape[1]}, the index holds dim {dim}")
+    x = np.ascontiguousarray(x, dtype=np.float32)
+    if not np.isfinite(x).all():
+        raise ValueError(f"{name} contain NaN or infinite values")
+    return x
+
+
+def _make_faiss(vectors: np.ndarray, config: IndexConfig, kind: str) -> Any:
+    import faiss
+
+    n, dim = vectors.shape
+    metric = _faiss_metric(faiss, config.metric)
+    index: Any
+    if kind == "flat":
+        index = faiss.IndexFlat(dim, metric)
+    else:
+        nlist = config.nlist or default_nlist(n)
+        if nlist > n:
+            raise ConfigError(f"IVF with nlist={nlist} needs at least {nlist} items, got {n}")
+        quantizer = faiss.IndexFlat(dim, metric)
+        index = faiss.IndexIVFFlat(quantizer, dim, nlist, metric)
+        index.cp.seed = config.seed
+        index.train(vectors)
+        index.nprobe = min(config.nprobe, nlist)
+    index.add(vectors)
+    return index
+
+
+class DescriptorIndex:
+    """A faiss index over ``N`` database descriptors and the items they describe.
+
+    Attributes:
+        index: the faiss index (``IndexFlat`` or ``IndexIVFFlat``).
+        config: the :class:`IndexConfig` it was built with; ``kind`` the kind actually used.
+        poses: float64 ``[N, 4, 4]`` T_world_sensor; ``places``, ``sessions``,
+            ``image_index``, ``stamps`` (us), ``traversals``: int64 ``[N]``.
+        session_names: names indexed by ``sessions``.
+        header: what the builder recorded (descriptor checkpoint, input shape, temperature).
+    """
+
+    def __init__(
+        self,
+        index: Any,
+        config: IndexConfig,
+        *,
+        poses: np.ndarray,
+        places: np.ndarray,
+        sessions: np.ndarray,
+        image_index: np.ndarray,
+        stamps: np.ndarray,
+        traversals: np.ndarray,
+        session_names: Sequence[str],
+        header: dict[str, Any] | None = None,
+    ) -> None:
+        n = int(index.ntotal)
+        self.index = index
+        self.config = config
+        self.poses = np.asarray(poses, dtype=np.float64)
+        if self.poses.shape != (n, 4, 4):
+            raise ValueError(f"poses must be [{n}, 4, 4], got {self.poses.shape}")
+        self.places = _column(places, n, "places")
+        self.sessions = _column(sessions, n, "sessions")
+        self.image_index = _column(image_index, n, "image_index")
+        self.stamps = _column(stamps, n, "stamps")
+        self.traversals = _column(traversals, n, "traversals")
+        self.session_names = tuple(session_names)
+        if n and not 0 <= self.sessions.min() <= self.sessions.max() < len(self.session_names):
+            raise ValueError(f"session ids out of range of {len(self.session_names)} name(s)")
+        self.header: dict[str, Any] = dict(header or {})
+
+    def __len__(self) -> int:
+        return int(self.index.ntotal)
+
+    def __repr__(self) -> str:
+        return f"DescriptorIndex({len(self)} x {self.dim}, {self.kind}, {self.config.metric})"
+
+    @property
+    def dim(self) -> int:
+        return int(self.index.d)
+
+    @property
+    def kind(self) -> Literal["flat", "ivf"]:
+        return "ivf" if hasattr(self.index, "nprobe") else "flat"
+
+    @property
+    def xy(self) -> np.ndarray:
+        """World XY ``[N, 2]`` (metres) of the database items."""
+        return self.poses[:, :2, 3]
+
+    def search(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """The ``k`` nearest database items of each query.
+
+        Args:
+            queries: float ``[Q, dim]``.
+            k: neighbours per query; more than ``len(self)`` is clamped to ``len(self)``.
+        Returns:
+            ``(distances float32 [Q, k], indices int64 [Q, k])``, best first, distances in the
+            metric's unit (module docstring). IVF may find fewer than ``k`` items in the
+            probed lists: the missing slots hold index ``-1`` and distance ``+inf``.
+        """
+        if k < 1:
+            raise ValueError(f"k must be >= 1, got {k}")
+        queries = _as_vectors(queries, "queries", self.dim)
+        k = min(k, len(self))
+        raw, idx = self.index.search(queries, k)
+        missing = idx < 0
+        metric = self.config.metric
+        if metric == "l2":
+            dist = np.sqrt(np.maximum(raw, 0.0))
+        elif metric == "ip":
+            dist = 1.0 - raw
+        else:
+            dist = raw
+        dist = np.where(missing, np.inf, dist).astype(np.float32)
+        return dist, idx.astype(np.int64)
+
+    def save(self, folder: str | Path) -> Path:
+        """Write the index folder (module docstring); ``header.json`` goes last."""
+        import faiss
+
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "header.json").unlink(missing_ok=True)
+        with atomic_path(folder / "index.faiss", suffix=".faiss") as tmp:
+            faiss.write_index(self.index, str(tmp))
+        for name in _ARRAYS:
+            write_npy(folder / f"{name}.npy", getattr(self, name))
+        write_json(
+            folder / "header.json",
+            {
+                **self.header,
+                "version": INDEX_VERSION,
+                "config": to_dict(self.config),
+                "kind": self.kind,
+                "metric": self.config.metric,
+                "dim": self.dim,
+                "count": len(self),
+                "session_names": list(self.session_names),
+            },
+        )
+        return folder
+
+    @classmethod
+    def load(cls, folder: str | Path, nprobe: int | None = None) -> DescriptorIndex:
+        """Reopen a folder written by :meth:`save` (``nprobe`` overrides the saved one)."""
+        import faiss
+
+        folder = Path(folder)
+        head_path = folder / "header.json"
+        if not head_path.exists():
+            raise DatasetError(f"{folder}: not a complete descriptor index (no header.json)")
+        header = read_json(head_path)
+        if header.get("version") != INDEX_VERSION:
+            raise DatasetError(
+                f"{folder}: index version {header.get('version')} != {INDEX_VERSION}; rebuild it"
+            )
+        config = from_dict(IndexConfig, header["config"])
+        index: Any = faiss.read_index(str(folder / "index.faiss"))
+        if hasattr(index, "nprobe"):
+            index.nprobe = min(nprobe or config.nprobe, int(index.nlist))
+        arrays = {name: read_npy(folder / f"{name}.npy") for name in _ARRAYS}
+        fixed = {"version", "config", "kind", "metric", "dim", "count", "session_names"}
+        return cls(
+            index,
+            config,
+            **arrays,
+            session_names=header["session_names"],
+            header={k: v for k, v in header.items() if k not in fixed},
+        )
+
+
+def _column(values: np.ndarray, n: int, name: str) -> np.ndarray:
+    values = np.asarray(values)
+    if values.shape != (n,):
+        raise ValueError(f"{name} must have shape [{n}], got {values.shape}")
+    return values.astype(np.int64)
+
+
+def build_index(
+    descriptors: np.ndarray,
+    poses: np.ndarray,
+    places: np.ndarray,
+    config: IndexConfig | None = None,
+    *,
+    session: str | Sequence[str] = "database",
+    image_index: np.ndarray | None = None,
+    stamps: np.ndarray | None = None,
+    traversals: np.ndarray | None = None,
+    header: dict[str, Any] | None = None,
+) -> DescriptorIndex:
+    """Index ``N`` database descriptors with the items they describe.
+
+    Args:
+        descriptors: float ``[N, dim]``.
+        poses: float64 ``[N, 4, 4]`` T_world_sensor; places: int ``[N]`` (-1 = no class).
+        config: metric and kind (default: exact L1).
+        session: the source session of every item, or one name per item.
+        image_index: index of each item in its session's stack (default ``0..N-1``).
+        stamps: microseconds (default 0); traversals: default 0.
+        header: recorded in ``header.json`` (descriptor checkpoint, input shape, ...).
+    """
+    config = config or IndexConfig()
+    vectors = _as_vectors(descriptors, "descriptors")
+    n = len(vectors)
+    names = [session] * n if isinstance(session, str) else list(session)
+    if len(names) != n:
+        raise ValueError(f"{len(names)} session names for {n} descriptors")
+    session_names, session_ids = np.unique(np.asarray(names, dtype=str), return_inverse=True)
+    zeros = np.zeros(n, dtype=np.int64)
+    kind = resolve_kind(config, n)
+    index = _make_faiss(vectors, config, kind)
+    log.info("indexed %d x %d descriptors (%s, %s)", n, vectors.shape[1], kind, config.metric)
+    return DescriptorIndex(
+        index,
+        config,
+        poses=poses,
+        places=places,
+        sessions=session_ids.reshape(-1),
+        image_index=np.arange(n) if image_index is None else image_index,
+        stamps=zeros if stamps is None else stamps,
+        traversals=zeros if traversals is None else traversals,
+        session_names=[str(s) for s in session_names],
+        header=header,
+    )

@@ -1,0 +1,484 @@
+"""The retrieval localizer: a learned descriptor + the faiss database, answering over places.
+
+It meets the diagnosis's localizer protocol structurally (``places``, ``input_shape``,
+``predict``), so every detector runs on it as on the place classifier (DESIGN, "Localizers").
+
+From the top-``K`` database neighbours of a query (distances ``d_1 <= ... <= d_K``):
+
+* place score ``s_p`` = the smallest distance among the neighbours labelled ``p``;
+* a place with no neighbour gets ``s_p = d_K + margin * tau`` (so every such place shares
+  one, the lowest, probability: ``e^-margin`` times what a place at the K-th distance gets);
+* PDV ``= softmax(-s / tau)`` over the ``P`` places.
+
+Neighbours outside every place class (label -1) still give the coarse pose but no place score.
+
+**Temperature.** ``tau`` is in the metric's unit (L1 distances between unit 256-d descriptors
+are O(1..20), and depend on the training), so no fixed value fits every descriptor. It is
+calibrated on the validation split of the map session (never the test traversal): the value
+at which unmasked validation queries have a mean PDV entropy of ``target_entropy_nat``
+(default 0.3 nat). The diagnosis counts ``E > 1.0`` nat as failure evidence (seed 001), so an
+unchanged, unmasked query must sit well below 1 nat, yet not at 0, where the PDV would be
+one-hot and ``-log p`` (the continuous evidence) would carry no gradation. The entropy is
+monotone in ``tau`` (it rises from the ties at the minimum to its large-tau limit), so
+bisection finds it. ``mapdiag index`` calibrates and stores tau in the index header.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from retrieval.index import DescriptorIndex, IndexConfig, build_index
+from toolkit.config import to_dict
+from toolkit.errors import ConfigError, DatasetError
+from toolkit.places import PlaceTable
+from toolkit.splits import SplitConfig, map_splits
+from toolkit.stacks import ImageStack
+
+log = logging.getLogger(__name__)
+
+#: images ``[B, C, H, W]`` float in ``[0, 1]`` -> descriptors ``[B, dim]`` (e.g. ``G.embed``).
+Embed = Callable[[torch.Tensor], torch.Tensor]
+
+
+def place_scores(
+    distances: np.ndarray | torch.Tensor,
+    columns: np.ndarray | torch.Tensor,
+    n_places: int,
+    temperature: float,
+    margin: float,
+) -> torch.Tensor:
+    """Per-place distance ``s`` float64 ``[B, P]`` from ``K`` neighbours (module docstring).
+
+    Args:
+        distances: ``[B, K]`` ascending neighbour distances (``inf`` = no neighbour).
+        columns: int ``[B, K]`` PDV column (place id) of each neighbour, ``-1`` = none.
+        temperature, margin: ``tau`` (metric units) and the absent places' margin (in tau).
+    """
+    d = torch.as_tensor(distances, dtype=torch.float64)
+    c = torch.as_tensor(columns, dtype=torch.int64)
+    if d.ndim != 2 or d.shape != c.shape:
+        raise ValueError(f"distances {list(d.shape)} and columns {list(c.shape)} must be [B, K]")
+    if c.numel() and int(c.max()) >= n_places:
+        raise ValueError(f"place column {int(c.max())} outside the {n_places} places")
+    finite = torch.isfinite(d)
+    d_k = torch.where(finite, d, torch.zeros_like(d)).amax(dim=1)  # K-th (largest) distance
+    fill = d_k + margin * temperature
+    scores = fill[:, None].expand(len(d), n_places).clone()
+    use = finite & (c >= 0)
+    src = torch.where(use, d, fill[:, None].expand_as(d))
+    return scores.scatter_reduce_(1, torch.where(use, c, 0), src, reduce="amin")
+
+
+def pdv_from_neighbours(
+    distances: np.ndarray | torch.Tensor,
+    columns: np.ndarray | torch.Tensor,
+    n_places: int,
+    temperature: float,
+    margin: float = 1.0,
+) -> torch.Tensor:
+    """PDV float32 ``[B, P]`` = ``softmax(-place_scores / tau)`` (see :func:`place_scores`)."""
+    if not temperature > 0:
+        raise ValueError(f"temperature must be positive, got {temperature}")
+    scores = place_scores(distances, columns, n_places, temperature, margin)
+    return torch.softmax(-scores / temperature, dim=1).float()
+
+
+def _mean_entropy(scores_fn: Callable[[float], torch.Tensor], tau: float) -> float:
+    p = torch.softmax(-scores_fn(tau) / tau, dim=1)
+    return float(-(p * torch.log(p.clamp_min(1e-300))).sum(dim=1).mean())
+
+
+def calibrate_temperature(
+    distances: np.ndarray,
+    columns: np.ndarray,
+    n_places: int,
+    *,
+    target_entropy_nat: float = 0.3,
+    margin: float = 1.0,
+) -> float:
+    """``tau`` at which the mean PDV entropy of these queries is ``target_entropy_nat``.
+
+    Args:
+        distances, columns: ``[Q, K]`` neighbours of unmasked validation queries.
+    Returns:
+        tau in the metric's unit. If even tau -> 0 leaves the mean entropy above the target
+        (ties at the best distance), the smallest tried tau is returned with a warning; a
+        target the PDV cannot reach at any tau raises :class:`ConfigError`.
+    """
+    d = np.asarray(distances, dtype=np.float64)
+    gaps = (d[:, -1:] - d)[np.isfinite(d)]
+    scale = float(np.median(gaps[gaps > 0])) if (gaps > 0).any() else 1.0
+
+    def scores(tau: float) -> torch.Tensor:
+        return place_scores(d, columns, n_places, tau, margin)
+
+    lo, hi = math.log(scale * 1e-6), math.log(scale * 1e6)
+    top = _mean_entropy(scores, math.exp(hi))
+    if target_entropy_nat >= top:
+        raise ConfigError(
+            f"a mean PDV entropy of {target_entropy_nat} nat is out of reach (at most "
+            f"{top:.3f} nat with {n_places} places and margin {margin}); lower the target"
+        )
+    if _mean_entropy(scores, math.exp(lo)) >= target_entropy_nat:
+        log.warning("temperature calibration: entropy stays above the target (tied neighbours)")
+        return math.exp(lo)
+    for _ in range(60):  # bisection in log tau; 60 halvings of a 27.6 range: ~1e-17 relative
+        mid = 0.5 * (lo + hi)
+        if _mean_entropy(scores, math.exp(mid)) < target_entropy_nat:
+            lo = mid
+        else:
+            hi = mid
+    return math.exp(0.5 * (lo + hi))
+
+
+class RetrievalLocalizer:
+    """Descriptor + database as a localizer over the place classes.
+
+    Args:
+        embed: images ``[B, C, H, W]`` in ``[0, 1]`` -> descriptors ``[B, dim]``.
+        index: the database (its ``places`` are the items' place ids).
+        place_table: the place classes; PDV column ``k`` is class ``k``, as for the classifier.
+        input_shape: ``(C, H, W)`` the descriptor takes.
+        k: neighbours retrieved per query (``K``).
+        temperature: ``tau`` (metric units; see :func:`calibrate_temperature`).
+        margin: absent places score ``d_K + margin * tau``.
+        batch_size: images per ``embed`` call.
+    """
+
+    def __init__(
+        self,
+        embed: Embed,
+        index: DescriptorIndex,
+        place_table: PlaceTable,
+        input_shape: tuple[int, int, int],
+        *,
+        k: int = 25,
+        temperature: float = 1.0,
+        margin: float = 1.0,
+        batch_size: int = 64,
+    ) -> None:
+        if k < 1 or batch_size < 1:
+            raise ConfigError(f"k and batch_size must be >= 1, got k={k}, batch={batch_size}")
+        if not temperature > 0 or margin < 0:
+            raise ConfigError(f"need temperature > 0 and margin >= 0 ({temperature}, {margin})")
+        if len(index) and int(index.places.max()) >= len(place_table):
+            raise DatasetError(
+                f"the index holds place id {int(index.places.max())}, the place table only "
+                f"{len(place_table)} places: it was built with another place table"
+            )
+        self.embed = embed
+        self.index = index
+        self.place_table = place_table
+        self._input_shape = (int(input_shape[0]), int(input_shape[1]), int(input_shape[2]))
+        self.k = k
+        self.temperature = float(temperature)
+        self.margin = float(margin)
+        self.batch_size = batch_size
+
+    @property
+    def places(self) -> np.ndarray:
+        """int64 ``[P]`` class ids ``0 .. P-1``."""
+        return self.place_table.ids
+
+    @property
+    def input_shape(self) -> tuple[int, int, int]:
+        return self._input_shape
+
+    def descriptors(self, images: torch.Tensor) -> np.ndarray:
+        """float32 ``[B, dim]`` descriptors of images ``[B, C, H, W]`` in ``[0, 1]``."""
+        c, h, w = self._input_shape
+        if images.ndim != 4 or tuple(images.shape[1:]) != self._input_shape:
+            raise ValueError(f"expected images [B, {c}, {h}, {w}], got {list(images.shape)}")
+        with torch.no_grad():
+            out = [
+                self.embed(images[s : s + self.batch_size]).detach().float().cpu()
+                for s in range(0, len(images), self.batch_size)
+            ]
+        z = torch.cat(out).numpy() if out else np.zeros((0, self.index.dim), np.float32)
+        if z.shape != (len(images), self.index.dim):
+            raise ValueError(
+                f"embed returned {list(z.shape)} for {len(images)} images; the index holds "
+                f"dim {self.index.dim}"
+            )
+        return z
+
+    def neighbours(
+        self, images: torch.Tensor, k: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Top-``k`` (default ``K``) database items: ``(distances [B, k], indices [B, k])``."""
+        if len(images) == 0:
+            kk = min(k or self.k, len(self.index))
+            return np.zeros((0, kk), np.float32), np.zeros((0, kk), np.int64)
+        return self.index.search(self.descriptors(images), k or self.k)
+
+    def columns(self, indices: np.ndarray) -> np.ndarray:
+        """PDV column (place id) ``[B, K]`` of database items ``indices``; -1 stays -1."""
+        return np.where(indices >= 0, self.index.places[indices.clip(0)], -1)
+
+    def pdv_of_neighbours(self, distances: np.ndarray, indices: np.ndarray) -> torch.Tensor:
+        """PDV ``[B, P]`` from database neighbours (indices ``-1`` = none)."""
+        return pdv_from_neighbours(
+            distances, self.columns(indices), len(self.place_table), self.temperature, self.margin
+        )
+
+    def predict(self, images: torch.Tensor) -> torch.Tensor:
+        """PDV float32 ``[B, P]`` (CPU; rows sum to 1) for images ``[B, C, H, W]`` in ``[0, 1]``."""
+        return self.pdv_of_neighbours(*self.neighbours(images))
+
+    def coarse_pose(self, images: torch.Tensor) -> np.ndarray:
+        """float64 ``[B, 4, 4]``: the top-1 neighbour's T_world_sensor (seed 002's coarse pose).
+
+        NaN where IVF found no neighbour at all.
+        """
+        _, idx = self.neighbours(images, 1)
+        poses = self.index.poses[idx[:, 0].clip(0)].copy()
+        poses[idx[:, 0] < 0] = np.nan
+        return poses
+
+    def calibrate(self, images: torch.Tensor, target_entropy_nat: float = 0.3) -> float:
+        """Set ``temperature`` so unmasked ``images`` have mean entropy ``target_entropy_nat``."""
+        d, idx = self.neighbours(images)
+        self.temperature = calibrate_temperature(
+            d,
+            self.columns(idx),
+            len(self.place_table),
+            target_entropy_nat=target_entropy_nat,
+            margin=self.margin,
+        )
+        return self.temperature
+
+    @classmethod
+    def from_files(
+        cls,
+        checkpoint: str | Path,
+        index_dir: str | Path,
+        places_csv: str | Path,
+        device: str | torch.device = "auto",
+        *,
+        k: int | None = None,
+        temperature: float | None = None,
+        margin: float | None = None,
+        batch_size: int = 64,
+    ) -> RetrievalLocalizer:
+        """Rebuild from a descriptor checkpoint, a ``mapdiag index`` folder and ``places.csv``.
+
+        ``k``, ``temperature`` and ``margin`` default to what the index header recorded.
+        """
+        from retrieval.embed import as_device, load_descriptor
+
+        dev = as_device(device)
+        model = load_descriptor(checkpoint, dev)
+        index = DescriptorIndex.load(index_dir)
+        head = index.header
+        tau = temperature if temperature is not None else head.get("temperature")
+        if tau is None:
+            raise DatasetError(
+                f"{index_dir}: the index records no calibrated temperature; pass temperature="
+            )
+        shape = head.get("input_shape") or model.input_shape
+        if shape is None:
+            raise DatasetError(f"{index_dir}: neither index nor checkpoint records an input shape")
+
+        def embed(x: torch.Tensor) -> torch.Tensor:
+            return model.embed(x.to(dev, torch.float32))
+
+        return cls(
+            embed,
+            index,
+            PlaceTable.load(places_csv),
+            (int(shape[0]), int(shape[1]), int(shape[2])),
+            k=k or int(head.get("k", 25)),
+            temperature=float(tau),
+            margin=float(margin if margin is not None else head.get("margin", 1.0)),
+            batch_size=batch_size,
+        )
+
+
+def embed_stack_images(
+    embed: Embed,
+    stack: ImageStack,
+    indices: np.ndarray,
+    *,
+    batch_size: int = 64,
+    progress: bool = False,
+) -> np.ndarray:
+    """float32 ``[N, dim]`` descriptors of ``stack`` images ``indices`` with any ``embed``."""
+    from tqdm.auto import tqdm
+
+    out = []
+    with torch.no_grad():
+        for s in tqdm(range(0, len(indices), batch_size), desc="embed", disable=not progress):
+            images = torch.from_numpy(stack.float_images(np.asarray(indices[s : s + batch_size])))
+            out.append(embed(images).detach().float().cpu().numpy())
+    if not out:
+        raise DatasetError(f"{stack.path}: no images to embed")
+    return np.concatenate(out)
+
+
+@dataclass(frozen=True)
+class MapIndex:
+    """What :func:`build_map_index` made: the index, where it went, and its calibration."""
+
+    index: DescriptorIndex
+    out: Path
+    temperature: float
+    val_queries: int
+    val_mean_entropy_nat: float
+
+
+def build_map_index(
+    map_stack: ImageStack,
+    embed: Embed,
+    place_table: PlaceTable,
+    out: str | Path,
+    config: IndexConfig | None = None,
+    *,
+    spacing_m: float = 0.0,
+    split: SplitConfig | None = None,
+    k: int = 25,
+    margin: float = 1.0,
+    target_entropy_nat: float = 0.3,
+    batch_size: int = 64,
+    header: dict[str, Any] | None = None,
+    progress: bool = True,
+) -> MapIndex:
+    """Embed the map session's training images, index them, calibrate tau, save to ``out``.
+
+    Steps: the descriptor's own train/val/test split of the map stack (``split``: pass the
+    checkpoint's, so validation images never enter the database) -> the database sampled
+    every ``spacing_m`` of path per traversal -> embed + index -> tau calibrated on the
+    validation images (unmasked) -> ``out`` written with k, margin, tau and ``header``.
+    """
+    from retrieval.pairs import database_indices
+
+    split = split or SplitConfig()
+    splits = map_splits(map_stack.traversals, np.ones(len(map_stack), dtype=bool), split)
+    train = splits.train
+    db = train[database_indices(map_stack.xy[train], spacing_m, map_stack.traversals[train])]
+    z = embed_stack_images(embed, map_stack, db, batch_size=batch_size, progress=progress)
+    index = build_index(
+        z,
+        map_stack.poses[db],
+        map_stack.places[db],
+        config,
+        session=map_stack.session,
+        image_index=db,
+        stamps=map_stack.stamps[db],
+        traversals=map_stack.traversals[db],
+    )
+    localizer = RetrievalLocalizer(
+        embed, index, place_table, map_stack.shape, k=k, margin=margin, batch_size=batch_size
+    )
+    d, columns = stack_neighbours(localizer, map_stack, splits.val)
+    tau = calibrate_temperature(
+        d, columns, len(place_table), target_entropy_nat=target_entropy_nat, margin=margin
+    )
+    pdv = pdv_from_neighbours(d, columns, len(place_table), tau, margin).double()
+    entropy = float(-(pdv * torch.log(pdv.clamp_min(1e-300))).sum(dim=1).mean())
+    index.header.update(
+        {
+            **(header or {}),
+            "input_shape": list(map_stack.shape),
+            "stack": str(map_stack.path),
+            "spacing_m": spacing_m,
+            "split": to_dict(split),
+            "k": k,
+            "margin": margin,
+            "temperature": tau,
+            "calibration": {
+                "target_entropy_nat": target_entropy_nat,
+                "val_queries": len(splits.val),
+                "mean_entropy_nat": entropy,
+            },
+        }
+    )
+    index.save(out)
+    log.info("%s: %r, tau %.4g (val mean entropy %.3f nat)", out, index, tau, entropy)
+    return MapIndex(index, Path(out), tau, len(splits.val), entropy)
+
+
+def stack_neighbours(
+    localizer: RetrievalLocalizer, stack: ImageStack, indices: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Top-``K`` neighbours of stack images ``indices``, read one batch at a time.
+
+    Returns:
+        ``(distances [N, K], place columns [N, K])`` (column -1: no neighbour / no place).
+    """
+    d_all, c_all = [], []
+    for s in range(0, len(indices), localizer.batch_size):
+        chunk = np.asarray(indices[s : s + localizer.batch_size])
+        d, idx = localizer.neighbours(torch.from_numpy(stack.float_images(chunk)))
+        d_all.append(d)
+        c_all.append(localizer.columns(idx))
+    if not d_all:
+        raise DatasetError(f"{stack.path}: no query images")
+    return np.concatenate(d_all), np.concatenate(c_all)
+
+
+def index_map(
+    stacks: str | Path,
+    checkpoint: str | Path,
+    out: str | Path,
+    config: IndexConfig | None = None,
+    *,
+    spacing_m: float | None = None,
+    device: str = "auto",
+    k: int = 25,
+    margin: float = 1.0,
+    target_entropy_nat: float = 0.3,
+    batch_size: int = 64,
+    progress: bool = True,
+) -> MapIndex:
+    """``mapdiag index``: the database of a trained descriptor over a preprocessed map session.
+
+    The split and the database spacing default to the ones the descriptor was trained and
+    validated with (read from the checkpoint header), so its validation and test images stay
+    out of the database.
+    """
+    from retrieval.embed import as_device, load_descriptor
+    from toolkit.checkpoint import read_header
+    from toolkit.config import from_dict
+    from toolkit.preprocess import open_stacks
+
+    result = open_stacks(stacks)
+    head = read_header(checkpoint)
+    trained = head.get("config", {})
+    split = from_dict(SplitConfig, trained["split"]) if "split" in trained else SplitConfig()
+    spacing = float(trained.get("database_spacing_m", 0.0)) if spacing_m is None else spacing_m
+    dev = as_device(device)
+    model = load_descriptor(checkpoint, dev)
+
+    def embed(x: torch.Tensor) -> torch.Tensor:
+        return model.embed(x.to(dev, torch.float32))
+
+    return build_map_index(
+        result.stacks[result.map_session],
+        embed,
+        result.places,
+        out,
+        config,
+        spacing_m=spacing,
+        split=split,
+        k=k,
+        margin=margin,
+        target_entropy_nat=target_entropy_nat,
+        batch_size=batch_size,
+        header={
+            "descriptor": {
+                "checkpoint": str(Path(checkpoint).resolve()),
+                "architecture": head.get("architecture"),
+                "input_shape": head.get("input_shape"),
+            },
+            "places_csv": str((result.out / "places.csv").resolve()),
+        },
+        progress=progress,
+    )
