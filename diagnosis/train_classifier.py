@@ -17,6 +17,7 @@ import torch
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 
+from diagnosis.classifier import ClassifierConfig, build_model
 from toolkit import augment
 from toolkit.config import to_dict
 from toolkit.errors import DatasetError
@@ -34,8 +35,6 @@ from toolkit.training import (
     process_device,
     set_seed,
 )
-
-from diagnosis.classifier import ClassifierConfig, build_model
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +55,7 @@ class ClassifierData:
         if not valid.any():
             raise DatasetError(f"{stack.path}: no map image lies in a place class")
         splits = map_splits(stack.traversals, valid, config.split)
-        images = torch.from_numpy(np.ascontiguousarray(stack.images))
+        images = torch.from_numpy(np.array(stack.images))  # a writable in-memory copy
         labels = torch.from_numpy(stack.places.astype(np.int64))
         return cls(images, labels, splits, stacks.places)
 
@@ -72,9 +71,7 @@ class ClassifierTraining:
         _, c, h, w = data.images.shape
         self.shape = (int(c), int(h), int(w))
         self.model: nn.Module = build_model(config, c, len(data.places)).to(self.device)
-        self.net: nn.Module = (
-            DistributedDataParallel(self.model) if dist.active else self.model
-        )
+        self.net: nn.Module = DistributedDataParallel(self.model) if dist.active else self.model
         params = self.model.parameters()
         if config.optimizer == "sgd":
             self.optimizer: torch.optim.Optimizer = torch.optim.SGD(
@@ -133,7 +130,7 @@ class ClassifierTraining:
             loss.backward()
             self.optimizer.step()
             acc = (logits.argmax(1) == y).float().mean()
-            running.update({"loss": float(loss), "train_top1": float(acc)})
+            running.update({"loss": loss.item(), "train_top1": acc.item()})
             bar.set_postfix({k: f"{v:.3f}" for k, v in running.means().items()})
         self.scheduler.step()
         return {**running.means(), "lr": float(self.optimizer.param_groups[0]["lr"])}

@@ -56,14 +56,24 @@ def place_pattern_stack(
     """Places on a line 40 m apart; ``per_place`` images per place and traversal."""
     rng = np.random.default_rng(seed)
     c, h, w = shape
-    patterns = (rng.random((n_places, c, h, w)) < 0.15).astype(np.float32)
+    # BEV-like: each place is a few random "walls" (thin bright rectangles) on an empty image.
+    patterns = np.zeros((n_places, c, h, w), dtype=np.float32)
+    for p in range(n_places):
+        for _ in range(6):
+            r0, c0 = rng.integers(0, h - 4), rng.integers(0, w - 4)
+            if rng.random() < 0.5:
+                rh, rw = 2, rng.integers(w // 4, w // 2)
+            else:
+                rh, rw = rng.integers(h // 4, h // 2), 2
+            patterns[p, :, r0 : r0 + rh, c0 : c0 + rw] = rng.uniform(0.5, 1.0)
     images, poses, trav, places = [], [], [], []
     for t in range(traversals):
         for p in range(n_places):
             for k in range(per_place):
                 shift = rng.integers(-1, 2, size=2)
                 img = np.roll(patterns[p], tuple(shift), axis=(1, 2))
-                img = np.clip(img + noise * rng.standard_normal(img.shape), 0, 1)
+                speckle = (rng.random(img.shape) < noise * 0.3) * rng.random(img.shape)
+                img = np.clip(np.maximum(img, speckle), 0, 1)
                 images.append(np.rint(img * 255).astype(np.uint8))
                 x = 40.0 * p + 20.0 + (k - per_place / 2) * 2.0
                 poses.append(planar_pose(x, 20.0 + 0.5 * t, 0.0))
