@@ -147,10 +147,12 @@ class TestScanContext:
         session, stack, db = lidar_fixture(tmp_path)
         database = ScanContextDatabase.from_stack(session, stack, db, candidates=3)
         dist, idx = database.search(database.descriptors[:2], 8)
-        assert (idx >= 0).all() and len(set(idx[0])) == 8
-        # Top-1 matches the 3-candidate (reference) answer: re-ranking more keeps the best.
-        d3, i3 = database.search(database.descriptors[:2], 1)
-        np.testing.assert_array_equal(i3[:, 0], idx[:, 0])
+        assert (idx >= 0).all() and len(set(idx[0])) == 8  # 8 ranks from 3 candidates
+        assert (np.diff(dist, axis=1) >= 0).all()  # ... re-ranked by Scan Context distance
+        # A database scan is its own best match either way (distance 0).
+        _, i3 = database.search(database.descriptors[:2], 1)
+        np.testing.assert_array_equal(i3[:, 0], [0, 1])
+        np.testing.assert_array_equal(idx[:, 0], [0, 1])
 
     def test_short_database_pads(self) -> None:
         config = ScanContextConfig()
