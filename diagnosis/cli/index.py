@@ -1,0 +1,69 @@
+"""``mapdiag index STACKS --checkpoint RUN/best.safetensors --out INDEX``: the retrieval
+database of a trained descriptor over the map session, with its calibrated temperature."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from retrieval.index import IndexConfig
+    from toolkit.config import add_arguments as add_config
+
+    parser.add_argument("stacks", type=Path, help="a `mapdiag preprocess` output folder")
+    parser.add_argument(
+        "--checkpoint", type=Path, required=True, help="descriptor checkpoint (.safetensors)"
+    )
+    parser.add_argument("--out", type=Path, required=True, help="index folder to write")
+    parser.add_argument(
+        "--spacing-m",
+        type=float,
+        default=None,
+        help="database: one training image every S m of path per traversal "
+        "(default: the spacing the descriptor was validated with)",
+    )
+    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    parser.add_argument("--k", type=int, default=25, help="neighbours per query of the localizer")
+    parser.add_argument(
+        "--margin", type=float, default=1.0, help="places without a neighbour: d_K + margin * tau"
+    )
+    parser.add_argument(
+        "--target-entropy",
+        type=float,
+        default=0.3,
+        help="tau calibration: mean PDV entropy of unmasked validation images [nat]",
+    )
+    parser.add_argument("--batch-size", type=int, default=64, help="images per forward pass")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_config(parser, IndexConfig)
+
+
+def run(args: argparse.Namespace) -> int:
+    from retrieval.index import IndexConfig
+    from retrieval.localizer import index_map
+    from toolkit.config import from_args
+
+    made = index_map(
+        args.stacks,
+        args.checkpoint,
+        args.out,
+        from_args(IndexConfig, args),
+        spacing_m=args.spacing_m,
+        device=args.device,
+        k=args.k,
+        margin=args.margin,
+        target_entropy_nat=args.target_entropy,
+        batch_size=args.batch_size,
+        progress=not args.no_progress,
+    )
+    index = made.index
+    print(
+        f"index in {made.out}: {len(index)} x {index.dim} descriptors, {index.kind} "
+        f"{index.config.metric}, spacing {index.header['spacing_m']:g} m"
+    )
+    print(
+        f"temperature {made.temperature:.4g} ({index.config.metric} units): mean entropy "
+        f"{made.val_mean_entropy_nat:.3f} nat over {made.val_queries} validation images"
+    )
+    return 0
