@@ -7,6 +7,7 @@ local file (``weights=PATH``); nothing is ever downloaded.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -78,7 +79,7 @@ class SmallCNN(nn.Module):
             nn.MaxPool2d(2),
         ]
         chans = [width, 2 * width, 4 * width, 4 * width, 8 * width]
-        for k, (c_in, c_out) in enumerate(zip(chans[:-1], chans[1:])):
+        for k, (c_in, c_out) in enumerate(itertools.pairwise(chans)):
             layers += [
                 nn.Conv2d(c_in, c_out, 3, padding=1, bias=False),
                 _norm(norm, c_out),

@@ -1,0 +1,196 @@
+"""Domain-shift localization with relevance feedback (seed 000, II-C and II-D).
+
+``M = 24`` fixed RoI candidates per live image (:func:`toolkit.masks.roi_layout`), queried in
+``keep`` mode, so ``M x N`` candidates for ``N`` live images. A *strategy* picks the next
+candidate from the answers so far, within a budget (default 10% of the candidates). A query
+is *successful* (it found a shift) when the ground-truth rank exceeds the threshold: 1, or the
+running average rank for ``RANK>AVG``. Strategies (seed 000, Sec. III):
+
+* ``FULL``: every candidate (no budget). ``RANDOM``: uniform over unvisited candidates.
+* ``RANK>1`` / ``RANK>AVG``: after a success, the next RoI comes from the same image, once.
+* ``RANK>1 CHAIN``: keeps drawing from the same image while the queries succeed.
+* ``RANK>1 CHAIN SPATIAL``: as CHAIN, picking the unvisited RoI whose centre is nearest the
+  previous one.
+
+Each strategy is one function of the state in :data:`STRATEGIES`; a new one is one entry.
+The pixel maps fuse the queries made (:mod:`diagnosis.fusion`); pixels never queried get
+the prior (no evidence of change).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from diagnosis.engine import QueryResults, run_queries
+from diagnosis.fusion import FusionConfig, fuse
+from diagnosis.localizer import Localizer
+from toolkit.config import param
+from toolkit.masks import roi_layout
+
+
+@dataclass(frozen=True)
+class DSLConfig:
+    strategy: str = param("RANK>1 CHAIN SPATIAL", "relevance-feedback strategy (see STRATEGIES)")
+    budget: float = param(0.1, "fraction of the M x N RoI candidates to query (seed 000: 10%)")
+    seed: int = param(0, "seed of the strategies' random draws")
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+
+    def __post_init__(self) -> None:
+        if self.strategy not in STRATEGIES:
+            raise ValueError(
+                f"unknown strategy {self.strategy!r}; choose from {sorted(STRATEGIES)}"
+            )
+        if not 0.0 < self.budget <= 1.0:
+            raise ValueError(f"budget must be a fraction in (0, 1], got {self.budget}")
+
+
+@dataclass
+class DSLState:
+    """What a strategy sees: the candidates, what was visited and the answers so far."""
+
+    visited: np.ndarray  # bool [N, M]
+    centers: np.ndarray  # float [M, 2] RoI centres (pixels)
+    rng: np.random.Generator
+    images: list[int] = field(default_factory=list)  # per query made: image
+    rois: list[int] = field(default_factory=list)  # per query made: RoI
+    ranks: list[int] = field(default_factory=list)  # per query made: rank of the true place
+    followed: list[bool] = field(default_factory=list)  # per query: drawn as a follow-up
+
+    def success(self, threshold: str = "1") -> bool:
+        """Whether the last query found a shift (rank > 1, or > the running mean rank)."""
+        if not self.ranks:
+            return False
+        if threshold == "avg":
+            return self.ranks[-1] > float(np.mean(self.ranks))
+        return self.ranks[-1] > 1
+
+    def random_candidate(self) -> tuple[int, int, bool]:
+        free = np.flatnonzero(~self.visited.ravel())
+        pick = int(free[self.rng.integers(len(free))])
+        return pick // self.visited.shape[1], pick % self.visited.shape[1], False
+
+    def in_image(self, image: int, nearest_to: int | None = None) -> tuple[int, int, bool]:
+        """An unvisited RoI of ``image`` (random, or nearest a RoI); random anywhere if none."""
+        free = np.flatnonzero(~self.visited[image])
+        if len(free) == 0:
+            return self.random_candidate()
+        if nearest_to is None:
+            return image, int(free[self.rng.integers(len(free))]), True
+        dist = np.linalg.norm(self.centers[free] - self.centers[nearest_to], axis=1)
+        return image, int(free[np.argmin(dist)]), True
+
+
+Strategy = Callable[[DSLState], tuple[int, int, bool]]
+
+
+def _random(state: DSLState) -> tuple[int, int, bool]:
+    return state.random_candidate()
+
+
+def _follow_once(threshold: str) -> Strategy:
+    def strategy(state: DSLState) -> tuple[int, int, bool]:
+        if state.success(threshold) and not state.followed[-1]:
+            return state.in_image(state.images[-1])
+        return state.random_candidate()
+
+    return strategy
+
+
+def _chain(spatial: bool) -> Strategy:
+    def strategy(state: DSLState) -> tuple[int, int, bool]:
+        if state.success("1"):
+            return state.in_image(state.images[-1], state.rois[-1] if spatial else None)
+        return state.random_candidate()
+
+    return strategy
+
+
+#: Strategy name -> next-candidate function (``FULL`` is handled as "every candidate").
+STRATEGIES: dict[str, Strategy | None] = {
+    "FULL": None,
+    "RANDOM": _random,
+    "RANK>1": _follow_once("1"),
+    "RANK>AVG": _follow_once("avg"),
+    "RANK>1 CHAIN": _chain(spatial=False),
+    "RANK>1 CHAIN SPATIAL": _chain(spatial=True),
+}
+
+
+@dataclass
+class DSLResult:
+    """Pixel maps and the queries that made them.
+
+    Attributes:
+        maps: float32 ``[N, H, W]`` (higher = domain shift / change).
+        queries: ``N x 24`` results (entries of RoIs never queried are placeholders).
+        active: bool ``[N, 24]`` which candidates were queried.
+        order: int64 ``[Q, 2]`` (image, RoI) in query order.
+    """
+
+    maps: torch.Tensor
+    queries: QueryResults
+    active: torch.Tensor
+    order: np.ndarray
+
+    @property
+    def n_queries(self) -> int:
+        return len(self.order)
+
+
+def query_budget(n_images: int, n_rois: int, budget: float) -> int:
+    count = round(budget * n_images * n_rois)
+    if count < 1:
+        raise ValueError(
+            f"a budget of {budget:.0%} of {n_images} x {n_rois} candidates is no query at all"
+        )
+    return count
+
+
+def run_dsl(
+    localizer: Localizer,
+    images: torch.Tensor,
+    targets: np.ndarray | torch.Tensor,
+    config: DSLConfig | None = None,
+) -> DSLResult:
+    """Relevance-feedback diagnosis of live images ``[N, C, H, W]`` with places ``[N]``."""
+    config = config or DSLConfig()
+    n, _, h, w = images.shape
+    rois = roi_layout(h, w)
+    m = len(rois)
+    targets_np = np.asarray(targets.cpu() if isinstance(targets, torch.Tensor) else targets)
+    windows = rois[None].expand(n, -1, -1).clone()
+    ranks = torch.ones(n, m, dtype=torch.int64)
+    ent = torch.zeros(n, m)
+    prob = torch.ones(n, m)
+    active = torch.zeros(n, m, dtype=torch.bool)
+    strategy = STRATEGIES[config.strategy]
+    if strategy is None:
+        full = run_queries(localizer, images, targets_np, rois, "keep")
+        ranks, ent, prob = full.ranks, full.entropy, full.target_prob
+        active[:] = True
+        order = np.stack(np.meshgrid(np.arange(n), np.arange(m), indexing="ij"), -1).reshape(-1, 2)
+    else:
+        count = query_budget(n, m, config.budget)
+        centers = (rois[:, :2] + rois[:, 2:] / 2).numpy().astype(np.float64)
+        state = DSLState(np.zeros((n, m), bool), centers, np.random.default_rng(config.seed))
+        for _ in range(count):
+            i, r, followed = strategy(state)
+            answer = run_queries(
+                localizer, images[i : i + 1], targets_np[i : i + 1], rois[r : r + 1], "keep"
+            )
+            state.visited[i, r] = True
+            state.images.append(i)
+            state.rois.append(r)
+            state.ranks.append(int(answer.ranks[0, 0]))
+            state.followed.append(followed)
+            ranks[i, r], ent[i, r] = answer.ranks[0, 0], answer.entropy[0, 0]
+            prob[i, r] = answer.target_prob[0, 0]
+            active[i, r] = True
+        order = np.stack([state.images, state.rois], axis=1)
+    queries = QueryResults(ranks, ent, prob, windows, "keep")
+    maps = fuse(queries, h, w, config.fusion, active=active)
+    return DSLResult(maps, queries, active, order.astype(np.int64))

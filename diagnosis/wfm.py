@@ -1,0 +1,93 @@
+"""WFM change detection (seed 001): random weak-feature-map queries, fused per pixel.
+
+For each live image with its coarse ground-truth place, ``N`` random square windows of side
+``MS`` pixels make ``N`` masked queries ("synthetic maps with a narrower field of view",
+``keep`` mode by default; seed 001's literal erasing is ``erase``). A query the localizer fails
+says its evidence region is dominated by change; :mod:`diagnosis.fusion` turns the answers
+into a per-pixel change map. Each image's windows are drawn from ``(seed, image id)`` alone, so
+the maps do not depend on batching or on how ``torchrun`` ranks shard the images.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from diagnosis.engine import QueryResults, run_queries
+from diagnosis.fusion import FusionConfig, fuse, query_values
+from diagnosis.localizer import Localizer
+from toolkit.config import param
+from toolkit.masks import MaskMode, check_mode, random_windows
+
+#: Mask sides of seed 001's sweep, in pixels of a 256 px image (Fig. 3, Fig. 5).
+PAPER_MASK_SIDES_256 = (50, 100, 120, 150, 200, 220, 250)
+
+
+@dataclass(frozen=True)
+class WFMConfig:
+    windows: int = param(32, "random windows (queries) per live image")
+    mask_side: int = param(50, "window side MS [px] (seed 001: 100 at 256 px = 50 at 128 px)")
+    mode: str = param("keep", "keep: zero outside the window (narrower FoV); erase: inside")
+    seed: int = param(0, "seed of the windows (per image: seed and image id)")
+    chunk_size: int = param(256, "queries per localizer call")
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+
+    def __post_init__(self) -> None:
+        check_mode(self.mode)
+        if self.windows < 1 or self.mask_side < 1:
+            raise ValueError("windows and mask_side must be >= 1")
+
+
+@dataclass
+class ChangeMaps:
+    """Change maps of a batch of live images and the queries behind them.
+
+    Attributes:
+        maps: float32 ``[B, H, W]`` (higher = change).
+        queries: the ``B x M`` query results (windows, ranks, entropies, probabilities).
+        values: float32 ``[B, M]`` each query's failure value (the region-level score).
+        image_ids: int64 ``[B]`` which live images (stack indices) these are.
+    """
+
+    maps: torch.Tensor
+    queries: QueryResults
+    values: torch.Tensor
+    image_ids: np.ndarray
+
+    @staticmethod
+    def concat(parts: list[ChangeMaps]) -> ChangeMaps:
+        return ChangeMaps(
+            torch.cat([p.maps for p in parts]),
+            QueryResults.concat([p.queries for p in parts]),
+            torch.cat([p.values for p in parts]),
+            np.concatenate([p.image_ids for p in parts]),
+        )
+
+
+def wfm_windows(config: WFMConfig, image_ids: np.ndarray, height: int, width: int) -> torch.Tensor:
+    """int64 ``[B, N, 4]``: each image's windows from ``(config.seed, image id)``."""
+    out = []
+    for image_id in np.asarray(image_ids):
+        gen = torch.Generator().manual_seed(int(config.seed) * 1_000_003 + int(image_id))
+        out.append(random_windows(config.windows, height, width, config.mask_side, gen))
+    return torch.stack(out) if out else torch.zeros(0, config.windows, 4, dtype=torch.int64)
+
+
+def detect_wfm(
+    localizer: Localizer,
+    images: torch.Tensor,
+    targets: np.ndarray | torch.Tensor,
+    config: WFMConfig | None = None,
+    image_ids: np.ndarray | None = None,
+) -> ChangeMaps:
+    """WFM change maps for live images ``[B, C, H, W]`` with ground-truth places ``[B]``."""
+    config = config or WFMConfig()
+    b, _, h, w = images.shape
+    ids = np.arange(b) if image_ids is None else np.asarray(image_ids)
+    windows = wfm_windows(config, ids, h, w)
+    mode: MaskMode = check_mode(config.mode)
+    results = run_queries(localizer, images, targets, windows, mode, chunk_size=config.chunk_size)
+    values, _ = query_values(results, config.fusion)
+    return ChangeMaps(fuse(results, h, w, config.fusion), results, values, ids)

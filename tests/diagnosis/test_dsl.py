@@ -1,0 +1,82 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from diagnosis.dsl import STRATEGIES, DSLConfig, DSLState, run_dsl
+from tests.diagnosis.fakes import StaticFractionLocalizer, scene
+from toolkit.masks import roi_layout
+
+
+def test_roi_layout_is_the_documented_24() -> None:
+    rois = roi_layout(16, 16)
+    assert rois.shape == (24, 4)
+    assert rois[:16, 2:].unique().tolist() == [4]  # 4 x 4 tiles of 4 px
+    assert rois[16:, 2:].unique().tolist() == [8]  # half-size windows
+    assert [8 - 4, 8 - 4] not in rois[16:, :2].tolist()  # the centred one is left out
+
+
+@pytest.fixture
+def images() -> torch.Tensor:
+    # Image 0 is fully static; image 1 has a changed block in its top-left quadrant.
+    return torch.cat([scene(changed=(0, 0, 0, 0)), scene(changed=(0, 0, 8, 8))])
+
+
+@pytest.mark.parametrize("name", sorted(STRATEGIES))
+def test_every_strategy_runs_within_budget(name: str, images: torch.Tensor) -> None:
+    result = run_dsl(StaticFractionLocalizer(), images, np.zeros(2, int), DSLConfig(name, 0.25))
+    expected = 48 if name == "FULL" else 12  # 25% of 2 x 24 candidates
+    assert result.n_queries == expected == int(result.active.sum())
+    assert len({tuple(q) for q in result.order.tolist()}) == expected  # no repeats
+    assert result.maps.shape == (2, 16, 16)
+
+
+def test_full_maps_find_the_changed_quadrant(images: torch.Tensor) -> None:
+    result = run_dsl(StaticFractionLocalizer(), images, np.zeros(2, int), DSLConfig("FULL"))
+    m = result.maps[1]
+    assert m[:8, :8].mean() > m[8:, 8:].mean()
+    assert torch.all(result.maps[0] == result.maps[0].min())  # nothing changed in image 0
+
+
+def test_chain_keeps_to_an_image_while_queries_succeed() -> None:
+    state = DSLState(np.zeros((3, 24), bool), np.zeros((24, 2)), np.random.default_rng(0))
+    state.images, state.rois, state.ranks, state.followed = [2], [5], [3], [False]
+    state.visited[2, 5] = True
+    for name in ("RANK>1", "RANK>1 CHAIN", "RANK>1 CHAIN SPATIAL"):
+        image, roi, followed = STRATEGIES[name](state)  # type: ignore[misc]
+        assert image == 2 and roi != 5 and followed
+    # RANK>1 follows once only: after a follow-up, it draws at random again.
+    state.followed = [True]
+    draws = {STRATEGIES["RANK>1"](state)[2] for _ in range(20)}  # type: ignore[misc]
+    assert draws == {False}
+
+
+def test_spatial_picks_the_nearest_unvisited_roi() -> None:
+    rois = roi_layout(16, 16).double()
+    centers = (rois[:, :2] + rois[:, 2:] / 2).numpy()
+    state = DSLState(np.zeros((1, 24), bool), centers, np.random.default_rng(0))
+    state.images, state.rois, state.ranks, state.followed = [0], [0], [2], [False]
+    state.visited[0, 0] = True
+    # Tile 0 is centred at (2, 2); tiles 1 and 4 are 4 px away, the half-size window 16
+    # (top-left quadrant, centre (4, 4)) only sqrt(8) = 2.8 px: it comes next.
+    assert STRATEGIES["RANK>1 CHAIN SPATIAL"](state)[1] == 16  # type: ignore[misc]
+    state.visited[0, 16] = True
+    assert STRATEGIES["RANK>1 CHAIN SPATIAL"](state)[1] in (1, 4)  # type: ignore[misc]
+
+
+def test_rank_above_average() -> None:
+    state = DSLState(np.zeros((1, 24), bool), np.zeros((24, 2)), np.random.default_rng(0))
+    state.ranks = [1, 1, 2]
+    assert state.success("avg") and state.success("1")
+    state.ranks = [3, 3, 2]
+    assert not state.success("avg") and state.success("1")
+
+
+def test_errors(images: torch.Tensor) -> None:
+    with pytest.raises(ValueError, match="unknown strategy 'BEST'"):
+        DSLConfig("BEST")
+    with pytest.raises(ValueError, match="budget must be a fraction"):
+        DSLConfig(budget=0.0)
+    with pytest.raises(ValueError, match="no query at all"):
+        run_dsl(StaticFractionLocalizer(), images[:1], [0], DSLConfig("RANDOM", budget=0.01))
