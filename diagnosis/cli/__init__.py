@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "preprocess": ("diagnosis.cli.preprocess", "turn sessions into on-disk BEV image stacks"),
     "info": ("diagnosis.cli.info", "describe a dataset: sessions, scans, extent, places"),
     "train-classifier": ("diagnosis.cli.train_classifier", "train the place classifier localizer"),
+    "train-descriptor": ("diagnosis.cli.train_descriptor", "train the retrieval descriptor"),
     "index": ("diagnosis.cli.index", "build the retrieval database of a trained descriptor"),
 }
 

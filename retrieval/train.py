@@ -1,0 +1,529 @@
+"""Training the ConLocGAN-style descriptor (seed 002, III-B) on the map session.
+
+``train_descriptor(stacks, run_dir, config)`` is what ``mapdiag train-descriptor`` and the
+notebooks call. Per step (:meth:`DescriptorTraining.step`):
+
+1. gather this rank's share of a global batch of training images and their candidate matches
+   (:mod:`retrieval.pairs`; one random candidate per image and epoch) from the stack;
+2. mask-augment both members (:mod:`toolkit.augment`, drawn for the global batch and sliced),
+   so masked queries of unchanged regions still retrieve;
+3. ``G`` embeds both (one Siamese forward);
+4. ``D`` step (``losses = full``): ``D`` learns to tell the originals' taps from the
+   candidates' (eq. (8)), on detached taps;
+5. ``G`` step: ``L_self`` over the whole global batch (descriptors gathered from every rank
+   with gradients), ``lambda_desc L_desc``, ``lambda_adv L_adv`` against the updated ``D``.
+
+Under ``torchrun`` ``G`` and ``D`` are DistributedDataParallel. Every loss is a mean over this
+rank's equal share, so DDP's gradient average is the single-process gradient: for
+``L_self`` the backward of ``torch.distributed.nn.functional.all_gather`` *sums* over ranks the
+gradients that reach each rank's descriptors, and ``(1/W) sum_r dL_r/dtheta`` is then exactly
+``d/dtheta`` of the global mean. Nothing needs rescaling; a test checks 1 vs 2 processes.
+
+The checkpoint is chosen on recall@1 at ``val_radius_m`` (seed 002 IV-C: recall@1 at 5 m) of
+the validation split against the training images; query sessions are never used.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn.parallel import DistributedDataParallel
+
+from retrieval.descriptor import DescriptorConfig, build_descriptor, build_discriminator
+from retrieval.embed import DESCRIPTOR_KIND, embed_stack
+from retrieval.losses import (
+    LossConfig,
+    contrastive_loss,
+    descriptor_loss,
+    discriminator_loss,
+    generator_adversarial_loss,
+    total_generator_loss,
+)
+from retrieval.pairs import PairConfig, Pairs, database_indices, mine_pairs
+from toolkit import augment
+from toolkit.augment import AugmentConfig, AugmentParams
+from toolkit.config import from_dict, param, to_dict
+from toolkit.errors import ConfigError, DatasetError
+from toolkit.io import write_json
+from toolkit.preprocess import PreprocessResult, open_stacks
+from toolkit.splits import SplitConfig, Splits, map_splits
+from toolkit.stacks import ImageStack
+from toolkit.training import (
+    Dist,
+    FitResult,
+    RunningMean,
+    TrainConfig,
+    epoch_batches,
+    epoch_generator,
+    fit,
+    init_distributed,
+    process_device,
+    set_seed,
+)
+
+log = logging.getLogger(__name__)
+
+SELECT_METRIC = "val_recall1"
+
+
+@dataclass(frozen=True)
+class DescriptorTrainConfig:
+    model: DescriptorConfig = field(default_factory=DescriptorConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    pairs: PairConfig = field(default_factory=PairConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    split: SplitConfig = field(default_factory=SplitConfig)
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=20, batch_size=32))
+    optimizer: Literal["adam", "sgd"] = param(
+        "adam", "optimizer of G and D: adam (seed 002 IV-A) or plain sgd (no momentum)"
+    )
+    lr: float = param(2e-5, "learning rate of G and D (seed 002 IV-A: Adam at 2e-5)")
+    lr_step_epochs: int = param(25, "multiply the learning rate by lr_gamma every N epochs")
+    lr_gamma: float = param(0.5, "learning-rate factor per step (seed 002: halved)")
+    betas: tuple[float, float] = param((0.9, 0.999), "Adam betas")
+    val_radius_m: float = param(5.0, "validation: a retrieval within this distance [m] is right")
+    database_spacing_m: float = param(
+        0.0, "validation database: training images every N m of path (0 = all)"
+    )
+    embed_batch_size: int = param(64, "images per forward pass when embedding for validation")
+
+    def __post_init__(self) -> None:
+        if not self.lr > 0 or self.lr_step_epochs < 1 or not 0 < self.lr_gamma <= 1:
+            raise ValueError("lr must be > 0, lr_step_epochs >= 1 and lr_gamma in (0, 1]")
+        if not self.val_radius_m > 0:
+            raise ValueError(f"val_radius_m must be positive, got {self.val_radius_m}")
+
+
+#: Named presets (nested overrides of the defaults). ``paper``: seed 002's choices (VGG16, the
+#: raw-cosine ratio anchored on originals only, every other sample a negative, d_lambda
+#: 0.5 m); ``self`` / ``self+desc``: the loss ablations; ``cpu``: the default network with a
+#: learning rate that converges in the few epochs a CPU affords.
+PRESETS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "cpu": {"lr": 1e-3, "lr_step_epochs": 10},
+    "paper": {
+        "model": {"backbone": "vgg16"},
+        "loss": {"contrastive": "paper", "symmetric": False, "negative_exclusion_m": 0.0},
+        "pairs": {"d_lambda_m": 0.5},
+    },
+    "self": {"loss": {"losses": "self"}},
+    "self+desc": {"loss": {"losses": "self+desc"}},
+}
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def descriptor_config(preset: str = "default", **overrides: Any) -> DescriptorTrainConfig:
+    """The preset ``preset`` with nested ``overrides`` (e.g. ``loss={"losses": "self"}``)."""
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown descriptor preset {preset!r}; choose from {sorted(PRESETS)}")
+    base = to_dict(DescriptorTrainConfig())
+    return from_dict(DescriptorTrainConfig, _merge(_merge(base, PRESETS[preset]), overrides))
+
+
+@dataclass
+class DescriptorData:
+    """The map session's image stack, its splits and the mined training pairs."""
+
+    stack: ImageStack
+    splits: Splits
+    pairs: Pairs  # ids are stack indices of the training split
+    database: np.ndarray  # int64 stack indices: the validation database (training images)
+
+    @classmethod
+    def from_stack(cls, stack: ImageStack, config: DescriptorTrainConfig) -> DescriptorData:
+        splits = map_splits(stack.traversals, np.ones(len(stack), dtype=bool), config.split)
+        train = splits.train
+        pairs = mine_pairs(
+            stack.xy[train], stack.yaws[train], stack.traversals[train], config.pairs, ids=train
+        )
+        if len(pairs) < config.train.batch_size:
+            raise DatasetError(
+                f"{stack.path}: only {len(pairs)} of {len(train)} training images have a "
+                f"candidate match within {config.pairs.d_lambda_m} m in another traversal, "
+                f"fewer than one batch of {config.train.batch_size} (raise pairs.d_lambda_m, "
+                "lower the batch size, or add traversals)"
+            )
+        db = train[
+            database_indices(stack.xy[train], config.database_spacing_m, stack.traversals[train])
+        ]
+        return cls(stack, splits, pairs, db)
+
+
+def recall_at_1(
+    query_z: np.ndarray,
+    query_xy: np.ndarray,
+    db_z: np.ndarray,
+    db_xy: np.ndarray,
+    radius_m: float,
+    chunk: int = 1024,
+) -> tuple[float, int]:
+    """Recall@1 of L1 nearest-neighbour retrieval (seed 002 IV-A: L1 distance).
+
+    Protocol: a query is right when its nearest database descriptor was taken within
+    ``radius_m`` of it; queries with no database image within ``radius_m`` are left out of
+    the denominator; no exclusion window. Returns ``(recall, counted queries)``.
+
+    Args:
+        query_z, db_z: float ``[Q x D]``, ``[N x D]`` descriptors.
+        query_xy, db_xy: float ``[Q x 2]``, ``[N x 2]`` positions [m].
+    """
+    from scipy.spatial import cKDTree
+
+    if len(db_z) == 0:
+        raise DatasetError("recall@1: the database is empty")
+    qz, dz = torch.from_numpy(np.asarray(query_z)), torch.from_numpy(np.asarray(db_z))
+    nearest = np.concatenate(
+        [
+            torch.cdist(qz[s : s + chunk], dz, p=1).argmin(1).numpy()
+            for s in range(0, len(qz), chunk)
+        ]
+        or [np.zeros(0, dtype=np.int64)]
+    )
+    has_positive = (
+        np.array(
+            [
+                bool(n)
+                for n in cKDTree(db_xy).query_ball_point(query_xy, radius_m, return_length=True)
+            ]
+        )
+        if len(query_xy)
+        else np.zeros(0, dtype=bool)
+    )
+    right = np.linalg.norm(np.asarray(db_xy)[nearest] - np.asarray(query_xy), axis=1) <= radius_m
+    counted = int(has_positive.sum())
+    return (float(right[has_positive].mean()) if counted else 0.0), counted
+
+
+@contextmanager
+def frozen(module: nn.Module) -> Iterator[None]:
+    """No gradients into ``module``'s parameters inside the block (``G``'s step through ``D``)."""
+    flags = [p.requires_grad for p in module.parameters()]
+    for p in module.parameters():
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p, f in zip(module.parameters(), flags):
+            p.requires_grad_(f)
+
+
+def gather_with_grad(x: torch.Tensor, dist: Dist) -> torch.Tensor:
+    """All ranks' ``x`` concatenated in rank order (gradients flow back to each rank)."""
+    if not dist.active:
+        return x
+    import warnings
+
+    import torch.distributed.nn.functional as dist_fn
+
+    with warnings.catch_warnings():  # deprecated in favour of a private API; still correct
+        warnings.simplefilter("ignore", FutureWarning)
+        return torch.cat(dist_fn.all_gather(x))
+
+
+def make_optimizer(module: nn.Module, config: DescriptorTrainConfig) -> torch.optim.Optimizer:
+    """Adam (seed 002) or plain SGD, whose update is linear in the gradient: Adam normalises
+    each component, so a parameter with a near-zero gradient (GeM's ``p``) can move by
+    ``+-lr`` on float noise alone, and comparing weights would not reveal a gradient scale."""
+    if config.optimizer == "sgd":
+        return torch.optim.SGD(module.parameters(), lr=config.lr)
+    return torch.optim.Adam(module.parameters(), lr=config.lr, betas=config.betas)
+
+
+class DescriptorTraining:
+    """One training run of ``G`` and ``D`` (see :class:`toolkit.training.Trainable`)."""
+
+    def __init__(self, config: DescriptorTrainConfig, data: DescriptorData, dist: Dist) -> None:
+        self.config, self.data, self.dist = config, data, dist
+        self.device = process_device(config.train, dist)
+        self.shape = data.stack.shape
+        self.xy = np.asarray(data.stack.xy, dtype=np.float64)
+        self.g = build_descriptor(config.model, self.shape[0]).to(self.device)
+        self.g.input_shape = self.shape
+        self.d = build_discriminator(config.model, self.g.tap_channels).to(self.device)
+        self.g_net: nn.Module = self.g
+        self.d_net: nn.Module = self.d
+        if dist.active:
+            if self.device.type == "cuda" and config.model.norm == "batch":
+                self.g = nn.SyncBatchNorm.convert_sync_batchnorm(self.g)
+                self.d = nn.SyncBatchNorm.convert_sync_batchnorm(self.d)
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            self.g_net = DistributedDataParallel(self.g, device_ids=ids)
+            self.d_net = DistributedDataParallel(self.d, device_ids=ids)
+        self.opt_g = make_optimizer(self.g, config)
+        self.opt_d = make_optimizer(self.d, config)
+        every, gamma = config.lr_step_epochs, config.lr_gamma
+        self.sched_g = torch.optim.lr_scheduler.StepLR(self.opt_g, every, gamma=gamma)
+        self.sched_d = torch.optim.lr_scheduler.StepLR(self.opt_d, every, gamma=gamma)
+
+    def state(self) -> dict[str, Any]:
+        return {
+            "model": self.g.state_dict(),
+            "discriminator": self.d.state_dict(),
+            "opt_g": self.opt_g.state_dict(),
+            "opt_d": self.opt_d.state_dict(),
+            "sched_g": self.sched_g.state_dict(),
+            "sched_d": self.sched_d.state_dict(),
+        }
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.g.load_state_dict(state["model"])
+        self.d.load_state_dict(state["discriminator"])
+        self.opt_g.load_state_dict(state["opt_g"])
+        self.opt_d.load_state_dict(state["opt_d"])
+        self.sched_g.load_state_dict(state["sched_g"])
+        self.sched_d.load_state_dict(state["sched_d"])
+
+    @property
+    def share(self) -> int:
+        return self.config.train.batch_size // self.dist.world_size
+
+    def images(self, ids: np.ndarray) -> torch.Tensor:
+        """float32 ``[B x C x H x W]`` in ``[0, 1]`` of stack images ``ids``, on the device."""
+        order = np.argsort(ids, kind="stable")
+        rows = np.empty_like(order)
+        rows[order] = np.arange(len(ids))
+        block = torch.from_numpy(np.asarray(self.data.stack.images[ids[order]]))[rows]
+        return block.to(self.device).float().div_(255.0)
+
+    def train_epoch(self, epoch: int, progress: bool) -> dict[str, float]:
+        from tqdm.auto import tqdm
+
+        cfg = self.config.train
+        if cfg.batch_size % self.dist.world_size:
+            raise ConfigError(
+                f"global batch {cfg.batch_size} does not split over {self.dist.world_size} processes"
+            )
+        order_gen = epoch_generator(cfg.seed, epoch, stream=0)
+        cand_gen = epoch_generator(cfg.seed, epoch, stream=1)
+        aug_gen = epoch_generator(cfg.seed, epoch, stream=2)
+        pairs = self.data.pairs
+        candidates = pairs.draw(cand_gen)
+        batches = list(epoch_batches(len(pairs), cfg.batch_size, order_gen, Dist()))
+        self.g_net.train()
+        self.d_net.train()
+        running = RunningMean()
+        bar = tqdm(batches, desc=f"descriptor epoch {epoch + 1}", disable=not progress, leave=False)
+        for batch in bar:
+            _, h, w = self.shape
+            aug = (
+                augment.draw(self.config.augment, cfg.batch_size, h, w, aug_gen),
+                augment.draw(self.config.augment, cfg.batch_size, h, w, aug_gen),
+            )
+            running.update(self.step(pairs.anchors[batch], candidates[batch], aug))
+            bar.set_postfix({k: f"{v:.3f}" for k, v in running.means().items()})
+        bar.close()
+        self.sched_g.step()
+        if self.config.loss.adversarial:
+            self.sched_d.step()
+        return {**running.means(), "lr": float(self.opt_g.param_groups[0]["lr"])}
+
+    def step(
+        self, orig: np.ndarray, cand: np.ndarray, aug: tuple[AugmentParams, AugmentParams]
+    ) -> dict[str, float]:
+        """One alternating D / G update on a *global* batch (this rank takes its share).
+
+        Args:
+            orig, cand: int64 ``[B]`` stack indices of the global batch's pairs.
+            aug: augmentation parameters of the global batch's originals and candidates.
+        """
+        n = self.share
+        mine = slice(self.dist.rank * n, (self.dist.rank + 1) * n)
+        x_orig = augment.apply(self.images(orig[mine]), aug[0][mine])
+        x_cand = augment.apply(self.images(cand[mine]), aug[1][mine])
+        return self.update(x_orig, x_cand, orig, cand)
+
+    def update(
+        self, x_orig: torch.Tensor, x_cand: torch.Tensor, orig: np.ndarray, cand: np.ndarray
+    ) -> dict[str, float]:
+        """The D and G updates on this rank's (augmented) images.
+
+        Args:
+            x_orig, x_cand: float ``[B/W x C x H x W]`` this rank's originals and candidates.
+            orig, cand: int64 ``[B]`` the global batch's stack indices (for the positions
+                that decide which negatives to exclude).
+        """
+        n, loss_cfg = self.share, self.config.loss
+        z, taps = self.g_net(torch.cat([x_orig, x_cand]))
+        z_orig, z_cand = z[:n], z[n:]
+        logs: dict[str, float] = {}
+        if loss_cfg.adversarial:
+            logits = self.d_net([t.detach() for t in taps], return_logits=True)
+            d_loss = discriminator_loss(logits[:n], logits[n:])
+            self.opt_d.zero_grad(set_to_none=True)
+            d_loss.backward()
+            self.opt_d.step()
+            logs["d"] = float(d_loss.detach())
+        parts = {
+            "self": self.self_loss(z_orig, z_cand, orig, cand),
+            "desc": descriptor_loss(z_orig, z_cand),
+        }
+        if loss_cfg.adversarial:
+            with frozen(self.d):
+                logits = self.d(taps, return_logits=True)
+            parts["adv"] = generator_adversarial_loss(logits[:n], logits[n:], loss_cfg.adv_form)
+        total = total_generator_loss(parts, loss_cfg)
+        self.opt_g.zero_grad(set_to_none=True)
+        total.backward()
+        self.opt_g.step()
+        logs.update({k: float(v.detach()) for k, v in parts.items()})
+        return {**logs, "total": float(total.detach())}
+
+    def self_loss(
+        self, z_orig: torch.Tensor, z_cand: torch.Tensor, orig: np.ndarray, cand: np.ndarray
+    ) -> torch.Tensor:
+        """``L_self`` of this rank's anchors against the whole global batch's keys.
+
+        Keys are all originals then all candidates (``[2B x D]``); an original's positive is
+        its candidate, and with ``symmetric`` a candidate's positive is its original.
+        """
+        cfg, b, n = self.config.loss, len(orig), self.share
+        keys = torch.cat([gather_with_grad(z_orig, self.dist), gather_with_grad(z_cand, self.dist)])
+        rows = self.dist.rank * n + torch.arange(n, device=z_orig.device)
+        anchors, positive, own = z_orig, rows + b, rows
+        if cfg.symmetric:
+            anchors = torch.cat([z_orig, z_cand])
+            positive, own = torch.cat([rows + b, rows]), torch.cat([rows, rows + b])
+        exclude = None
+        if cfg.negative_exclusion_m > 0:
+            key_xy = np.concatenate([self.xy[orig], self.xy[cand]])
+            anchor_xy = key_xy[own.cpu().numpy()]
+            gap = np.linalg.norm(anchor_xy[:, None] - key_xy[None], axis=2)
+            exclude = torch.from_numpy(gap < cfg.negative_exclusion_m)
+        return contrastive_loss(
+            anchors,
+            keys,
+            positive,
+            own,
+            exclude,
+            form=cfg.contrastive,
+            temperature=cfg.temperature,
+            eps=cfg.eps,
+        )
+
+    def validate(self) -> dict[str, float]:
+        """Recall@1 at ``val_radius_m`` of the validation images against the training images.
+
+        Every rank computes it (same weights, same answer), so all ranks agree on ``best``.
+        """
+        stack, val, db = self.data.stack, self.data.splits.val, self.data.database
+        kw = {"batch_size": self.config.embed_batch_size, "device": self.device}
+        zq = embed_stack(self.g, stack, val, **kw)  # type: ignore[arg-type]
+        zd = embed_stack(self.g, stack, db, **kw)  # type: ignore[arg-type]
+        recall, counted = recall_at_1(zq, self.xy[val], zd, self.xy[db], self.config.val_radius_m)
+        if counted == 0:
+            log.warning(
+                "validation: no validation image has a database image within %.1f m",
+                self.config.val_radius_m,
+            )
+        return {SELECT_METRIC: recall, "val_queries": float(counted)}
+
+
+@dataclass
+class DescriptorFit(FitResult):
+    """:class:`toolkit.training.FitResult` plus the pair-mining counts."""
+
+    pairs: dict[str, float] = field(default_factory=dict)
+
+
+#: Fields that change how a run is executed, not what it computes (a resumed run may differ).
+RUNTIME_FIELDS = ("epochs", "device", "threads")
+
+
+def checkpoint_header(
+    config: DescriptorTrainConfig, shape: tuple[int, int, int], data: DescriptorData, dist: Dist
+) -> dict[str, Any]:
+    """Header of every checkpoint: enough for :func:`retrieval.embed.load_descriptor`."""
+    resolved = to_dict(config)
+    comparable = {
+        **resolved,
+        "train": {k: v for k, v in resolved["train"].items() if k not in RUNTIME_FIELDS},
+    }
+    return {
+        "kind": DESCRIPTOR_KIND,
+        "config": comparable,
+        "runtime": {
+            **{k: resolved["train"][k] for k in RUNTIME_FIELDS},
+            "world_size": dist.world_size,
+        },
+        "architecture": to_dict(config.model),
+        "input_shape": list(shape),
+        "stack": str(data.stack.path),
+        "session": data.stack.session,
+        "pairs": data.pairs.summary(),
+    }
+
+
+def _map_stack(stacks: str | Path | PreprocessResult | ImageStack) -> ImageStack:
+    if isinstance(stacks, ImageStack):
+        return stacks
+    result = stacks if isinstance(stacks, PreprocessResult) else open_stacks(stacks)
+    return result.stacks[result.map_session]
+
+
+def train_descriptor(
+    stacks: str | Path | PreprocessResult | ImageStack,
+    run_dir: str | Path,
+    config: DescriptorTrainConfig | None = None,
+    *,
+    resume: bool = False,
+    progress: bool = True,
+    dist: Dist | None = None,
+) -> DescriptorFit:
+    """Train the descriptor on the map session of ``stacks`` into ``run_dir``.
+
+    Args:
+        stacks: a ``mapdiag preprocess`` output folder, its :class:`PreprocessResult`, or the
+            map session's :class:`ImageStack` itself (e.g. camera images).
+        run_dir: checkpoints (``best``/``last.safetensors``), ``metrics.csv``, ``config.json``.
+        config: every knob (default :class:`DescriptorTrainConfig`).
+        resume: continue after the last completed epoch in ``run_dir``.
+        dist: the process group (default: joined from the ``torchrun`` environment).
+    Returns:
+        The fit result (``best_path`` loads with :func:`retrieval.embed.load_descriptor`).
+    """
+    config = config or DescriptorTrainConfig()
+    if config.train.threads:
+        torch.set_num_threads(config.train.threads)
+    stack = _map_stack(stacks)
+    data = DescriptorData.from_stack(stack, config)
+    log.info(
+        "descriptor: %s; %d train / %d val / %d test images, database %d, input %s",
+        data.pairs.describe(),
+        len(data.splits.train),
+        len(data.splits.val),
+        len(data.splits.test),
+        len(data.database),
+        stack.shape,
+    )
+    dist = dist or init_distributed(process_device(config.train))
+    set_seed(config.train.seed)
+    task = DescriptorTraining(config, data, dist)
+    header = checkpoint_header(config, stack.shape, data, dist)
+    if dist.is_main:
+        write_json(Path(run_dir) / "config.json", {**header, "config": to_dict(config)})
+    result = fit(
+        task,
+        run_dir,
+        epochs=config.train.epochs,
+        select_metric=SELECT_METRIC,
+        select_mode="max",
+        header=header,
+        dist=dist,
+        resume=resume,
+        progress=progress,
+    )
+    return DescriptorFit(**vars(result), pairs=data.pairs.summary())
