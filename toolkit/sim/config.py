@@ -1,0 +1,153 @@
+"""Every knob of the synthetic world and the simulated HDL-32E, in one table, plus size presets.
+
+Seasons are NCLT's four sessions (Carlevaris-Bianco et al., IJRR 2016), the ones seeds 000/001
+pair up: 2012-01-22 (winter, the map season), 2012-03-31 (spring), 2012-08-04 (summer),
+2012-11-17 (autumn).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from toolkit.config import from_dict, param
+from toolkit.datasets.nclt import SESSION_DATES
+from toolkit.errors import ConfigError
+
+#: The simulated sessions, in time order (NCLT dates); the first is the map season.
+SEASONS: tuple[str, ...] = SESSION_DATES
+SEASON_LABELS: dict[str, str] = dict(zip(SESSION_DATES, ("WI", "SP", "SU", "AU")))
+MAP_SEASON = SEASONS[0]
+#: First scan of each session: 15:00 UTC (10:00 local) on its NCLT date. Fixed, so outputs
+#: never depend on the wall clock.
+SESSION_START_UTC = "15:00:00"
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The synthetic campus, its routes and the scanner (units in every help line)."""
+
+    # Road network: an irregular grid whose outer ring of blocks is scenery only.
+    grid_nodes: tuple[int, int] = param((7, 7), "road intersections along x, y (>= 3 each)")
+    block_size_m: tuple[float, float] = param((64.0, 92.0), "min / max road spacing [m]")
+    node_jitter_m: float = param(5.0, "std of the displacement of each intersection [m]")
+    grid_rotation_deg: float = param(90.0, "road grid turned by U[0, this) [deg]")
+    road_half_width_m: float = param(5.0, "half width of a road, kerb to centre line [m]")
+    sidewalk_m: float = param(3.0, "sidewalk width between kerb and block [m]")
+    # Route and traversals.
+    route_length_m: float = param(1300.0, "length of the route every traversal drives [m]")
+    scan_spacing_m: float = param(2.2, "distance between consecutive scans [m]")
+    speed_mps: float = param(1.5, "mean Segway speed (NCLT's platform) [m/s]")
+    map_traversals: int = param(5, "traversals of the map season (the others get one)")
+    traversal_gap_s: float = param(900.0, "pause between traversals of one session [s]")
+    lateral_offset_m: float = param(1.5, "traversals drive up to +- this off the centre line [m]")
+    heading_jitter_deg: float = param(1.0, "std of the smooth heading wobble [deg]")
+    pose_noise_m: float = param(0.05, "std of the written ground-truth position error [m]")
+    pose_noise_deg: float = param(0.2, "std of the written ground-truth heading error [deg]")
+    groundtruth_rate_hz: float = param(10.0, "rate of the written ground-truth rows [Hz]")
+    body_height_m: float = param(
+        0.5, "height of the NCLT body (z-up sensor) origin above the ground [m]"
+    )
+    # Scanner (Velodyne HDL-32E data sheet: 32 beams, -30.67 to +10.67 deg, 80-100 m).
+    beams: int = param(32, "laser beams, evenly spaced in elevation")
+    elevation_deg: tuple[float, float] = param((-30.67, 10.67), "lowest / highest beam [deg]")
+    azimuth_step_deg: float = param(0.4, "azimuth step between firings [deg]")
+    max_range_m: float = param(80.0, "returns beyond this are dropped [m]")
+    min_range_m: float = param(1.0, "returns closer than this (the robot itself) dropped [m]")
+    range_noise_m: float = param(0.02, "std of the Gaussian range noise [m]")
+    dropout: float = param(0.07, "fraction of rays that return nothing, drawn per ray [0-1]")
+    # Content and change.
+    change_rate: float = param(
+        0.3, "fraction of movable objects (cars, furniture) that differ between consecutive seasons"
+    )
+    car_occupancy: float = param(0.6, "fraction of parking spots holding a car [0-1]")
+    furniture_occupancy: float = param(0.6, "fraction of furniture spots holding an item [0-1]")
+    parking_block_prob: float = param(0.25, "probability that a block is a parking lot")
+    park_block_prob: float = param(0.15, "probability that a block is a park")
+    curb_parking_prob: float = param(0.35, "probability that a road side has kerb parking")
+    street_tree_prob: float = param(0.5, "probability that a road side is lined with trees")
+    bushes_per_block: float = param(4.0, "mean seasonal bushes (low foliage) per block")
+    construction_sites: int = param(1, "construction sites appearing after the map season")
+    pedestrians_per_scan: float = param(3.0, "mean pedestrians within ~30 m of each scan")
+
+    def __post_init__(self) -> None:
+        def check(ok: bool, name: str, what: str) -> None:
+            if not ok:
+                raise ConfigError(f"SimConfig.{name}={getattr(self, name)!r}: {what}")
+
+        check(min(self.grid_nodes) >= 3, "grid_nodes", "needs at least 3 x 3 intersections")
+        lo, hi = self.block_size_m
+        check(0 < lo <= hi, "block_size_m", "must be 0 < min <= max")
+        check(
+            lo > 2 * (self.road_half_width_m + self.sidewalk_m) + 10,
+            "block_size_m",
+            "blocks must be wider than two roads and sidewalks plus 10 m",
+        )
+        check(self.route_length_m > 0, "route_length_m", "must be positive")
+        check(self.scan_spacing_m > 0, "scan_spacing_m", "must be positive")
+        check(self.speed_mps > 0, "speed_mps", "must be positive")
+        check(1 <= self.map_traversals <= 32, "map_traversals", "must be in [1, 32]")
+        check(self.traversal_gap_s > 300, "traversal_gap_s", "must exceed NCLT's 300 s split")
+        check(self.groundtruth_rate_hz >= 2, "groundtruth_rate_hz", "must be at least 2 Hz")
+        check(self.body_height_m >= 0, "body_height_m", "must be >= 0")
+        check(self.beams >= 1, "beams", "must be at least 1")
+        check(self.elevation_deg[0] < self.elevation_deg[1], "elevation_deg", "must be low < high")
+        check(0 < self.azimuth_step_deg <= 10, "azimuth_step_deg", "must be in (0, 10]")
+        check(0 <= self.min_range_m < self.max_range_m, "max_range_m", "must exceed min_range_m")
+        check(self.max_range_m <= 120, "max_range_m", "must stay inside the NCLT encoding (~120 m)")
+        check(self.range_noise_m >= 0, "range_noise_m", "must be >= 0")
+        for name in (
+            "dropout",
+            "change_rate",
+            "car_occupancy",
+            "furniture_occupancy",
+            "parking_block_prob",
+            "park_block_prob",
+            "curb_parking_prob",
+            "street_tree_prob",
+        ):
+            check(0.0 <= getattr(self, name) <= 1.0, name, "must be in [0, 1]")
+        check(self.dropout < 1.0, "dropout", "must be below 1")
+        check(
+            self.parking_block_prob + self.park_block_prob <= 1.0,
+            "park_block_prob",
+            "parking_block_prob + park_block_prob must be <= 1",
+        )
+        check(self.bushes_per_block >= 0, "bushes_per_block", "must be >= 0")
+        check(self.construction_sites >= 0, "construction_sites", "must be >= 0")
+        check(self.pedestrians_per_scan >= 0, "pedestrians_per_scan", "must be >= 0")
+
+
+#: Size presets. ``tiny``: tests (seconds, ~90 scans a traversal, >= 6 places); ``small``: the
+#: demo (~550 scans a traversal, >= 30 places of 40 m); ``full``: benchmarks (~100 places,
+#: the scale of seed 000's NCLT experiments).
+SIM_PRESETS: dict[str, dict[str, Any]] = {
+    "tiny": {
+        "grid_nodes": (5, 5),
+        "route_length_m": 240.0,
+        "map_traversals": 3,
+        "azimuth_step_deg": 1.0,
+        "pedestrians_per_scan": 2.0,
+    },
+    "small": {},
+    "full": {"grid_nodes": (12, 12), "route_length_m": 3800.0},
+}
+
+
+def sim_config(size: str = "small", **overrides: Any) -> SimConfig:
+    """The preset ``size`` (``tiny``, ``small``, ``full``) with ``overrides`` applied."""
+    if size not in SIM_PRESETS:
+        raise ConfigError(f"unknown world size {size!r}; choose from {sorted(SIM_PRESETS)}")
+    return from_dict(SimConfig, {**SIM_PRESETS[size], **overrides})
+
+
+def season_name(season: str) -> str:
+    """Normalise a season given as NCLT date or label (``"SU"``) to its date."""
+    if season in SEASON_LABELS:
+        return season
+    for date, label in SEASON_LABELS.items():
+        if season.upper() == label:
+            return date
+    raise ConfigError(
+        f"unknown season {season!r}; seasons: {list(SEASONS)} or {list(SEASON_LABELS.values())}"
+    )

@@ -1,0 +1,227 @@
+"""Object instances of the synthetic world: kinds, the part table, triangle meshes, containment.
+
+Every object instance has an integer id (0 is the ground) and a set of seasons it exists in;
+its shape is a list of *parts*, each a vertical extrusion: an oriented box or a vertical
+cylinder (meshed as a prism inscribed in it). One table row per part (:data:`PART_DTYPE`), so
+meshing and point-in-object tests are vectorised over all parts at once, and the same numbers
+go to ``world.json`` (parameters are rounded to 1 mm when added, so mesh and truth agree).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from toolkit.sim.config import SEASONS
+
+#: kind -> (reflectivity [0-255], movable). Movable kinds obey ``change_rate``. Reflectivities are plausible NCLT-like uint8
+#: intensities (asphalt and foliage dark, painted metal and retro-reflective signs bright);
+#: they are not calibrated to the HDL-32E.
+KINDS: dict[str, tuple[int, bool]] = {
+    "ground": (22, False),
+    "building": (55, False),
+    "wall": (45, False),
+    "fence": (85, False),
+    "hedge": (28, False),
+    "pole": (120, False),
+    "shelter": (70, False),
+    "trunk": (32, False),
+    "crown": (26, False),
+    "bush": (26, False),
+    "car": (100, True),
+    "bench": (65, True),
+    "table": (60, True),
+    "bin": (75, True),
+    "planter": (50, True),
+    "construction_fence": (160, False),
+    "container": (90, False),
+    "cabin": (70, False),
+    "material": (40, False),
+    "pedestrian": (40, False),
+}
+KIND_NAMES: tuple[str, ...] = tuple(KINDS)
+KIND_CODE: dict[str, int] = {k: i for i, k in enumerate(KIND_NAMES)}
+#: Reflectivity of the asphalt of roads (ground hits on a road) [0-255].
+ROAD_REFLECTIVITY = 9
+#: Ids at and above this are dynamic objects (pedestrians), unique per scan; they fit uint32.
+DYNAMIC_ID_MIN = 1 << 31
+DYNAMIC_ID_MAX = (1 << 32) - 1
+ALL_SEASONS = (1 << len(SEASONS)) - 1
+
+BOX, CYLINDER = 0, 1
+PART_DTYPE = np.dtype(
+    [
+        ("obj", "<i8"),  # object id
+        ("shape", "u1"),  # BOX or CYLINDER
+        ("x", "<f8"),  # centre, world frame [m]
+        ("y", "<f8"),
+        ("a", "<f8"),  # box length along yaw, or cylinder radius [m]
+        ("b", "<f8"),  # box width across yaw (0 for cylinders) [m]
+        ("yaw", "<f8"),  # box heading [rad]
+        ("z0", "<f8"),  # bottom and top above the ground [m]
+        ("z1", "<f8"),
+    ]
+)
+
+
+def season_mask(seasons: Sequence[int]) -> int:
+    """Bit mask of season indices (bit i = ``SEASONS[i]``)."""
+    mask = 0
+    for s in seasons:
+        mask |= 1 << int(s)
+    return mask
+
+
+def mask_seasons(mask: int) -> tuple[str, ...]:
+    """The season dates whose bits are set in ``mask``."""
+    return tuple(s for i, s in enumerate(SEASONS) if mask >> i & 1)
+
+
+@dataclass
+class ObjectSet:
+    """Objects as columns (id = row index): kind code, season mask; parts as a table."""
+
+    kinds: list[int]
+    masks: list[int]
+    parts: list[tuple[int, int, float, float, float, float, float, float, float]]
+
+    @classmethod
+    def empty(cls) -> ObjectSet:
+        """A set holding only the ground (id 0, every season)."""
+        return cls([KIND_CODE["ground"]], [ALL_SEASONS], [])
+
+    def __len__(self) -> int:
+        return len(self.kinds)
+
+    def add(self, kind: str, parts: Sequence[tuple], mask: int = ALL_SEASONS) -> int:
+        """Add an object made of ``parts`` and return its id.
+
+        Each part is ``("box", x, y, length, width, yaw, z0, z1)`` or
+        ``("cyl", x, y, radius, z0, z1)`` in world metres / radians.
+        """
+        oid = len(self.kinds)
+        self.kinds.append(KIND_CODE[kind])
+        self.masks.append(mask)
+        for p in parts:
+            if p[0] == "box":
+                _, x, y, length, width, yaw, z0, z1 = p
+                row = (oid, BOX, x, y, length, width, yaw, z0, z1)
+            else:
+                _, x, y, radius, z0, z1 = p
+                row = (oid, CYLINDER, x, y, radius, 0.0, 0.0, z0, z1)
+            self.parts.append(
+                (row[0], row[1], *(round(float(v), 3) for v in row[2:]))  # type: ignore[arg-type]
+            )
+        return oid
+
+    def table(self) -> np.ndarray:
+        """The parts as a ``PART_DTYPE`` array, ordered by object id."""
+        return np.array(self.parts, dtype=PART_DTYPE)
+
+
+def box_corners(parts: np.ndarray) -> np.ndarray:
+    """``[P, 4, 2]`` footprint corners (counter-clockwise) of box parts, world frame."""
+    c, s = np.cos(parts["yaw"]), np.sin(parts["yaw"])
+    hu, hv = parts["a"] / 2, parts["b"] / 2
+    signs = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
+    du = signs[None, :, 0] * hu[:, None]
+    dv = signs[None, :, 1] * hv[:, None]
+    x = parts["x"][:, None] + du * c[:, None] - dv * s[:, None]
+    y = parts["y"][:, None] + du * s[:, None] + dv * c[:, None]
+    return np.stack([x, y], axis=-1)
+
+
+def cylinder_sides(radius: np.ndarray) -> int:
+    """Prism sides for one batch of cylinders (thin poles need fewer)."""
+    return 8 if float(np.max(radius, initial=0.0)) < 0.5 else 12
+
+
+def _prism_mesh(rings: np.ndarray, z0: np.ndarray, z1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closed prisms from ``[P, n, 2]`` convex footprint rings: vertices, triangles (per part)."""
+    p, n = rings.shape[:2]
+    bottom = np.concatenate([rings, np.broadcast_to(z0[:, None, None], (p, n, 1))], axis=-1)
+    top = np.concatenate([rings, np.broadcast_to(z1[:, None, None], (p, n, 1))], axis=-1)
+    verts = np.concatenate([bottom, top], axis=1)  # [P, 2n, 3]
+    i = np.arange(n)
+    j = (i + 1) % n
+    sides = np.concatenate([np.stack([i, j, j + n], 1), np.stack([i, j + n, i + n], 1)])
+    fan = np.arange(1, n - 1)
+    caps = np.concatenate(
+        [
+            np.stack([np.zeros_like(fan), fan + 1, fan], 1),
+            np.stack([fan * 0 + n, fan + n, fan + n + 1], 1),
+        ]
+    )
+    tris = np.concatenate([sides, caps])  # [T, 3] per part
+    offsets = (np.arange(p) * 2 * n)[:, None, None]
+    return verts.reshape(-1, 3), (tris[None] + offsets).reshape(-1, 3)
+
+
+def parts_mesh(parts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Triangle mesh of ``parts`` (``PART_DTYPE``).
+
+    Returns:
+        vertices float32 ``[V, 3]`` (world frame, metres), triangles uint32 ``[T, 3]`` and the
+        object id of every triangle, int64 ``[T]`` (how a ray hit maps back to its object).
+    """
+    verts: list[np.ndarray] = []
+    tris: list[np.ndarray] = []
+    owner: list[np.ndarray] = []
+    base = 0
+
+    def push(v: np.ndarray, t: np.ndarray, obj: np.ndarray) -> None:
+        nonlocal base
+        verts.append(v)
+        tris.append(t + base)
+        owner.append(np.repeat(obj, len(t) // max(len(obj), 1)))
+        base += len(v)
+
+    boxes = parts[parts["shape"] == BOX]
+    if len(boxes):
+        v, t = _prism_mesh(box_corners(boxes), boxes["z0"], boxes["z1"])
+        push(v, t, boxes["obj"])
+    cyls = parts[parts["shape"] == CYLINDER]
+    for thin in (True, False):
+        sel = cyls[(cyls["a"] < 0.5) == thin]
+        if not len(sel):
+            continue
+        n = cylinder_sides(sel["a"])
+        ang = np.arange(n) * (2 * np.pi / n)
+        rings = np.stack(
+            [
+                sel["x"][:, None] + sel["a"][:, None] * np.cos(ang),
+                sel["y"][:, None] + sel["a"][:, None] * np.sin(ang),
+            ],
+            axis=-1,
+        )
+        v, t = _prism_mesh(rings, sel["z0"], sel["z1"])
+        push(v, t, sel["obj"])
+    if not verts:
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint32), np.zeros(0, np.int64)
+    return (
+        np.concatenate(verts).astype(np.float32),
+        np.concatenate(tris).astype(np.uint32),
+        np.concatenate(owner).astype(np.int64),
+    )
+
+
+def inside_parts(parts: np.ndarray, xyz: np.ndarray, margin_m: float = 0.0) -> np.ndarray:
+    """bool ``[N]``: whether each world point ``xyz [N, 3]`` lies in any of ``parts``.
+
+    ``margin_m`` grows every part on all sides (to absorb range noise and quantisation).
+    """
+    xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+    hit = np.zeros(len(xyz), dtype=bool)
+    for p in parts:
+        dx, dy = xyz[:, 0] - p["x"], xyz[:, 1] - p["y"]
+        in_z = (xyz[:, 2] >= p["z0"] - margin_m) & (xyz[:, 2] <= p["z1"] + margin_m)
+        if p["shape"] == BOX:
+            c, s = np.cos(p["yaw"]), np.sin(p["yaw"])
+            u, v = dx * c + dy * s, -dx * s + dy * c
+            in_xy = (np.abs(u) <= p["a"] / 2 + margin_m) & (np.abs(v) <= p["b"] / 2 + margin_m)
+        else:
+            in_xy = np.hypot(dx, dy) <= p["a"] + margin_m
+        hit |= in_xy & in_z
+    return hit

@@ -1,0 +1,398 @@
+"""The simulation pipeline: world -> truth -> ground truth CSVs -> scans -> picture -> summary.
+
+``simulate(out, size, seed)`` writes real NCLT layout under ``out`` (read it back with
+``toolkit.datasets.open_session("nclt", out, date)``) plus the exact truth under ``out/sim``.
+It skips the work when ``out`` already holds a complete world of the same configuration (the
+marker ``sim/complete.json`` is written last), like every pipeline step of mapdiag.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import shutil
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from toolkit.config import from_dict, to_dict
+from toolkit.datasets.nclt import (
+    object_ids_path,
+    sensor_from_velodyne,
+    write_groundtruth,
+    write_velodyne_sync,
+    zup_to_ned,
+)
+from toolkit.errors import ConfigError, DatasetError
+from toolkit.geometry import invert
+from toolkit.io import read_json, write_bytes, write_json
+from toolkit.sim.config import MAP_SEASON, SEASON_LABELS, SEASONS, SimConfig, sim_config
+from toolkit.sim.objects import DYNAMIC_ID_MIN, KIND_NAMES
+from toolkit.sim.render import render_world
+from toolkit.sim.truth import sim_dir, write_truth
+from toolkit.sim.world import World
+
+log = logging.getLogger(__name__)
+
+#: Place cells of seeds 000/001: a 40 m x 40 m grid over world xy; a cell is a place when the
+#: map season has at least MIN_PLACE_IMAGES scans in it.
+PLACE_CELL_M = 40.0
+MIN_PLACE_IMAGES = 20
+#: The MNTH height band of seeds 000/001 [m above ground]: changes matter inside it; and the
+#: wide MNTH image of seed 001 (256 x 256 cells of 0.3 m, a 76.8 m window).
+BAND_M = (0.5, 1.5)
+BEV_CELL_M, BEV_HALF_M = 0.3, 38.4
+COMPLETE = "complete.json"
+#: Scans per work item (progress granularity; results never depend on it).
+CHUNK = 48
+
+
+@dataclass(frozen=True)
+class SimSummary:
+    """What :func:`simulate` wrote (``wall_time_s`` and ``skipped`` describe this call only).
+
+    Fractions are of all returns of a season's scans; ``changed`` means the hit object is not
+    in the map season (or is a pedestrian), ``band`` restricts to returns 0.5-1.5 m above the
+    ground inside the 76.8 m MNTH window, ``cell`` to the 0.3 m cells of that window that
+    hold a return in the band (a cell is changed when it holds a changed return).
+    """
+
+    out: Path
+    size: str
+    seed: int
+    body_height_m: float
+    scans: dict[str, int]
+    traversals: dict[str, int]
+    places: int
+    cells_visited: int
+    objects: int
+    objects_by_kind: dict[str, int]
+    changed_objects: dict[str, int]
+    changed_by_kind: dict[str, dict[str, int]]
+    changed_point_fraction: dict[str, float]
+    changed_point_fraction_band: dict[str, float]
+    changed_cell_fraction_band: dict[str, float]
+    pedestrian_point_fraction: dict[str, float]
+    points_per_scan: float
+    wall_time_s: float = 0.0
+    skipped: bool = False
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["out"] = str(self.out)
+        return data
+
+    def format(self) -> str:
+        """A short human-readable table."""
+        lines = [
+            f"world {self.out} (size {self.size}, seed {self.seed}, body origin "
+            f"{self.body_height_m:.2f} m above ground){' [already complete]' if self.skipped else ''}",
+            f"  {self.objects} objects, {self.places} places ({PLACE_CELL_M:.0f} m cells with >= "
+            f"{MIN_PLACE_IMAGES} map-season scans; {self.cells_visited} cells visited), "
+            f"{self.points_per_scan:.0f} points per scan",
+            "  session      label  traversals  scans  changed objects  changed pts"
+            "  in band  band cells",
+        ]
+        for s in SEASONS:
+            key = f"{MAP_SEASON}/{s}"
+            lines.append(
+                f"  {s}   {SEASON_LABELS[s]}   {self.traversals[s]:>10d}  {self.scans[s]:>5d}"
+                f"  {self.changed_objects.get(key, 0):>15d}  {self.changed_point_fraction[s]:>10.1%}"
+                f"  {self.changed_point_fraction_band[s]:>7.1%}"
+                f"  {self.changed_cell_fraction_band[s]:>10.1%}"
+            )
+        lines.append(f"  wall time {self.wall_time_s:.1f} s")
+        return "\n".join(lines)
+
+
+def run_key(size: str, seed: int, config: SimConfig) -> dict[str, Any]:
+    """The resolved run configuration written to ``sim/config.json``."""
+    return {"size": size, "seed": int(seed), "config": to_dict(config)}
+
+
+def _outputs(out: Path) -> Iterator[Path]:
+    """Every path the simulator writes (and may remove before rewriting)."""
+    yield sim_dir(out)
+    for s in SEASONS:
+        yield out / s / "velodyne_sync"
+        yield out / s / "sim_object_ids"
+        yield out / "ground_truth" / f"groundtruth_{s}.csv"
+
+
+def _clear(out: Path) -> None:
+    for p in _outputs(out):
+        if p.is_dir():
+            shutil.rmtree(p)
+        elif p.exists():
+            p.unlink()
+
+
+def load_world(out: Path | str) -> World:
+    """Rebuild the :class:`World` written under ``out`` from ``out/sim/config.json``.
+
+    Raises:
+        DatasetError: no simulated world there, or the rebuilt world differs from the one
+            written (the simulator's code changed since).
+    """
+    out = Path(out)
+    path = sim_dir(out) / "config.json"
+    if not path.exists():
+        raise DatasetError(f"{path}: not found (is {out} a simulated world?)")
+    run = read_json(path)
+    world = World(from_dict(SimConfig, run["config"]), int(run["seed"]))
+    written = read_json(sim_dir(out) / "world.json").get("digest")
+    if written != world.digest():
+        raise DatasetError(
+            f"{sim_dir(out) / 'world.json'}: the world rebuilt from config.json differs from the "
+            "one written (simulator version changed?); simulate it again with overwrite"
+        )
+    return world
+
+
+def write_groundtruth_csvs(out: Path, world: World) -> None:
+    """``ground_truth/groundtruth_<date>.csv`` per session: the noisy rows of all traversals,
+    North-East-Down (``zup_to_ned``), at ``groundtruth_rate_hz``."""
+    for season, trips in world.traversals.items():
+        stamps = np.concatenate([t.gt_stamps for t in trips])
+        poses = zup_to_ned(np.concatenate([t.gt_poses for t in trips]))
+        write_groundtruth(out / "ground_truth" / f"groundtruth_{season}.csv", stamps, poses)
+
+
+# --------------------------------------------------------------------------- scans
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(run: dict[str, Any] | None, out: str) -> None:
+    """Per process: the world (inherited when forked, else rebuilt), one ray-casting thread."""
+    if run is not None:
+        _WORKER["world"] = World(from_dict(SimConfig, run["config"]), int(run["seed"]))
+    _WORKER["world"].threads = 1  # one process per core: open3d must not oversubscribe
+    _WORKER["out"] = Path(out)
+
+
+def _pool(workers: int, world: World, out: Path, run: dict[str, Any]) -> Any:
+    """A process pool; forked (no start-up cost) while open3d is not loaded, else spawned.
+
+    Forking after open3d has started its thread pool is unsafe, so only a parent that has
+    not cast a ray yet forks; results never depend on the start method.
+    """
+    ctx: Any
+    if "fork" in multiprocessing.get_all_start_methods() and "open3d" not in sys.modules:
+        _WORKER["world"] = world
+        ctx = multiprocessing.get_context("fork")
+        return ctx.Pool(workers, initializer=_init_worker, initargs=(None, str(out)))
+    ctx = multiprocessing.get_context("spawn")
+    return ctx.Pool(workers, initializer=_init_worker, initargs=(run, str(out)))
+
+
+def _worker_chunk(task: tuple[str, int, int, int]) -> tuple[tuple[str, int, int, int], np.ndarray]:
+    return task, scan_chunk(_WORKER["world"], _WORKER["out"], *task)
+
+
+def scan_chunk(
+    world: World, out: Path, season: str, traversal: int, start: int, stop: int
+) -> np.ndarray:
+    """Simulate and write scans ``start:stop`` of one traversal.
+
+    Returns:
+        int64 ``[stop - start, 7]`` per scan: returns, changed returns (vs the map season),
+        returns in the MNTH band, changed returns in the band, pedestrian returns, occupied
+        BEV cells (band, 76.8 m window), BEV cells holding a changed return.
+    """
+    trip = world.traversals[season][traversal]
+    T_velo_sensor = invert(sensor_from_velodyne())
+    changed_lut = world.present(season) ^ world.present(MAP_SEASON)
+    lo, hi = BAND_M
+    stats = np.zeros((stop - start, 7), dtype=np.int64)
+    side = int(np.ceil(2 * BEV_HALF_M / BEV_CELL_M))
+    occupied = np.zeros(side * side, dtype=bool)
+    hit_changed = np.zeros(side * side, dtype=bool)
+    for row, index in enumerate(range(start, stop)):
+        points, labels, laser = world.simulate_scan(season, traversal, index)
+        xyz_velo = points[:, :3].astype(np.float64) @ T_velo_sensor[:3, :3].T + T_velo_sensor[:3, 3]
+        path = out / season / "velodyne_sync" / f"{int(trip.stamps[index])}.bin"
+        write_velodyne_sync(path, xyz_velo, points[:, 3], laser)
+        write_bytes(object_ids_path(path), labels.astype("<u4").tobytes())
+        dynamic = labels >= DYNAMIC_ID_MIN
+        changed = dynamic.copy()
+        changed[~dynamic] = changed_lut[labels[~dynamic]]
+        height = points[:, 2] + world.config.body_height_m
+        band = (height >= lo) & (height <= hi)
+        band &= (np.abs(points[:, 0]) < BEV_HALF_M) & (np.abs(points[:, 1]) < BEV_HALF_M)
+        cells = ((points[band, :2] + BEV_HALF_M) / BEV_CELL_M).astype(np.int64)
+        cell_id = cells[:, 0] * side + cells[:, 1]
+        occupied[:] = False
+        occupied[cell_id] = True
+        hit_changed[:] = False
+        hit_changed[cell_id[changed[band]]] = True
+        stats[row] = (
+            len(labels),
+            changed.sum(),
+            band.sum(),
+            (changed & band).sum(),
+            dynamic.sum(),
+            occupied.sum(),
+            hit_changed.sum(),
+        )
+    return stats
+
+
+def _tasks(world: World) -> list[tuple[str, int, int, int]]:
+    out = []
+    for season, trips in world.traversals.items():
+        for k, trip in enumerate(trips):
+            n = len(trip.stamps)
+            out += [(season, k, a, min(a + CHUNK, n)) for a in range(0, n, CHUNK)]
+    return out
+
+
+def _scan_all(
+    world: World, out: Path, run: dict[str, Any], progress: bool, workers: int
+) -> dict[str, np.ndarray]:
+    from tqdm.auto import tqdm
+
+    for season in SEASONS:
+        for sub in ("velodyne_sync", "sim_object_ids"):
+            (out / season / sub).mkdir(parents=True, exist_ok=True)
+    tasks = _tasks(world)
+    total = sum(t[3] - t[2] for t in tasks)
+    results: dict[tuple[str, int, int, int], np.ndarray] = {}
+    if workers <= 1:
+        with tqdm(total=total, desc="simulate scans", unit="scan", disable=not progress) as bar:
+            for task in tasks:
+                results[task] = scan_chunk(world, out, *task)
+                bar.update(task[3] - task[2])
+    else:
+        with _pool(workers, world, out, run) as pool:  # before tqdm starts its thread
+            with tqdm(total=total, desc="simulate scans", unit="scan", disable=not progress) as bar:
+                for task, stats in pool.imap_unordered(_worker_chunk, tasks):
+                    results[task] = stats
+                    bar.update(task[3] - task[2])
+        _WORKER.clear()
+    return {s: np.concatenate([results[t] for t in tasks if t[0] == s]) for s in SEASONS}
+
+
+def _auto_workers(world: World) -> int:
+    scans = sum(len(t.stamps) for trips in world.traversals.values() for t in trips)
+    # Below ~1500 scans a second process (spawned: imports + world build, seconds) hardly pays.
+    return 1 if scans < 1500 else max(1, min(2, os.cpu_count() or 1))
+
+
+# --------------------------------------------------------------------------- summary
+def _summarise(world: World, out: Path, size: str, stats: dict[str, np.ndarray]) -> SimSummary:
+    cfg = world.config
+    xy = np.concatenate([t.poses[:, :2, 3] for t in world.traversals[MAP_SEASON]])
+    _, counts = np.unique(np.floor(xy / PLACE_CELL_M).astype(np.int64), axis=0, return_counts=True)
+    kinds = np.array([KIND_NAMES[int(k)] for k in world.kinds])
+    names, n_kind = np.unique(kinds, return_counts=True)
+    changed_objects: dict[str, int] = {}
+    changed_by_kind: dict[str, dict[str, int]] = {}
+    for a in SEASONS:
+        for b in SEASONS:
+            if a != b:
+                changed_objects[f"{a}/{b}"] = int((world.present(a) ^ world.present(b)).sum())
+        diff = world.present(a) ^ world.present(MAP_SEASON)
+        k, c = np.unique(kinds[diff], return_counts=True)
+        changed_by_kind[a] = {str(n): int(v) for n, v in zip(k, c)}
+
+    def frac(s: str, num: int, den: int) -> float:
+        total = stats[s][:, den].sum()
+        return float(stats[s][:, num].sum() / total) if total else 0.0
+
+    all_points = sum(int(v[:, 0].sum()) for v in stats.values())
+    all_scans = sum(len(v) for v in stats.values())
+    return SimSummary(
+        out=out,
+        size=size,
+        seed=world.seed,
+        body_height_m=cfg.body_height_m,
+        scans={s: len(stats[s]) for s in SEASONS},
+        traversals={s: len(world.traversals[s]) for s in SEASONS},
+        places=int((counts >= MIN_PLACE_IMAGES).sum()),
+        cells_visited=len(counts),
+        objects=world.n_objects,
+        objects_by_kind={str(n): int(c) for n, c in zip(names, n_kind)},
+        changed_objects=changed_objects,
+        changed_by_kind=changed_by_kind,
+        changed_point_fraction={s: frac(s, 1, 0) for s in SEASONS},
+        changed_point_fraction_band={s: frac(s, 3, 2) for s in SEASONS},
+        changed_cell_fraction_band={s: frac(s, 6, 5) for s in SEASONS},
+        pedestrian_point_fraction={s: frac(s, 4, 0) for s in SEASONS},
+        points_per_scan=all_points / max(all_scans, 1),
+    )
+
+
+def simulate(
+    out: Path | str,
+    size: str = "small",
+    seed: int = 0,
+    *,
+    config: SimConfig | None = None,
+    progress: bool = True,
+    overwrite: bool = False,
+    workers: int | None = None,
+    render: bool = True,
+) -> SimSummary:
+    """Write the synthetic cross-season world under ``out`` (NCLT layout + exact truth).
+
+    Args:
+        out: dataset root to write (``<date>/velodyne_sync``, ``ground_truth/``, ``sim/``).
+        size: preset (``tiny``, ``small``, ``full``); ignored for the values when ``config``
+            is given, but recorded.
+        seed: every random draw derives from it; the same seed gives byte-identical files.
+        config: the full configuration (default: the ``size`` preset).
+        progress: show a tqdm bar over the scans.
+        overwrite: rewrite even when ``out`` holds a complete world (of any configuration).
+        workers: processes for the scans (default: 2 for large worlds, else 1); outputs do not
+            depend on it.
+        render: write ``sim/world.png``.
+    Raises:
+        ConfigError: ``out`` holds a complete world of another configuration (pass
+            ``overwrite``), or a bad option.
+    """
+    started = time.perf_counter()
+    out = Path(out)
+    cfg = config if config is not None else sim_config(size)
+    run = run_key(size, seed, cfg)
+    marker = sim_dir(out) / COMPLETE
+    if marker.exists() and not overwrite:
+        done = read_json(marker)
+        if done.get("run") == run:
+            log.info("%s already holds this world; nothing to do", out)
+            data = {**done["summary"], "out": out, "skipped": True}
+            data["wall_time_s"] = time.perf_counter() - started
+            return SimSummary(**data)
+        raise ConfigError(
+            f"{out}: already holds a simulated world of another configuration "
+            f"({sim_dir(out) / 'config.json'}); pass overwrite=True (--overwrite) to replace it"
+        )
+    _clear(out)
+    log.info("simulating the %s world, seed %d, into %s: %s", size, seed, out, run["config"])
+    world = World(cfg, seed)
+    write_json(sim_dir(out) / "config.json", run)
+    write_truth(out, world)
+    write_groundtruth_csvs(out, world)
+    n_workers = _auto_workers(world) if workers is None else max(1, int(workers))
+    stats = _scan_all(world, out, run, progress, n_workers)
+    if render:
+        render_world(world, sim_dir(out) / "world.png")
+    summary = _summarise(world, out, size, stats)
+    record = summary.to_dict()
+    for key in ("out", "wall_time_s", "skipped"):
+        record.pop(key)
+    write_json(marker, {"run": run, "digest": world.digest(), "summary": record})
+    summary = SimSummary(**{**record, "out": out, "wall_time_s": time.perf_counter() - started})
+    log.info(
+        "wrote %d scans (%d places) in %.1f s",
+        sum(summary.scans.values()),
+        summary.places,
+        summary.wall_time_s,
+    )
+    return summary
