@@ -182,6 +182,11 @@ class DescriptorIndex:
         """World XY ``[N, 2]`` (metres) of the database items."""
         return self.poses[:, :2, 3]
 
+    @property
+    def item_sessions(self) -> np.ndarray:
+        """str ``[N]``: the source session name of each item."""
+        return np.asarray(self.session_names, dtype=str)[self.sessions]
+
     def search(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """The ``k`` nearest database items of each query.
 

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from diagnosis.cli import main
+from diagnosis.localizer import Localizer, entropy, place_columns, rank_of
 from retrieval.descriptor import DescriptorConfig, build_descriptor
 from retrieval.index import DescriptorIndex
 from retrieval.localizer import RetrievalLocalizer
@@ -76,6 +77,11 @@ def test_builds_saves_and_reloads_as_a_localizer(
     assert pdv.shape == (3, len(loc.places))
     np.testing.assert_allclose(pdv.sum(1).numpy(), 1.0, rtol=1e-5)
     assert loc.coarse_pose(images).shape == (3, 4, 4)
+    # It meets the diagnosis protocol, so the detectors' rank/entropy readers apply.
+    assert isinstance(loc, Localizer)
+    ranks = rank_of(pdv, place_columns(loc.places, np.zeros(3, dtype=np.int64)))
+    assert ((ranks >= 1) & (ranks <= len(loc.places))).all()
+    assert (entropy(pdv) <= np.log(len(loc.places)) + 1e-5).all()
 
 
 def test_missing_checkpoint_is_one_line(stacks: Path, tmp_path: Path, capsys: Any) -> None:

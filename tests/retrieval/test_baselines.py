@@ -18,7 +18,8 @@ from retrieval.baselines import (
     raw_bev_localizer,
     scan_context_ranker,
 )
-from retrieval.evaluate import recall_at_n
+from retrieval.evaluate import default_exclusion, recall_at_n
+from retrieval.localizer import RetrievalLocalizer
 from tests.synthetic import place_pattern_stack, write_stack
 from toolkit.errors import DatasetError
 from toolkit.geometry import invert, planar_pose, transform_points
@@ -58,6 +59,29 @@ class TestRawBEV:
         np.testing.assert_allclose(res.values, 1.0)
         pdv = loc.predict(torch.from_numpy(stack.float_images(test)))
         np.testing.assert_array_equal(pdv.argmax(1).numpy(), stack.places[test])
+
+    def test_same_traversal_exclusion_stops_self_retrieval(self, tmp_path: Path) -> None:
+        # Queries are database images themselves: unexcluded, each retrieves itself (0 m);
+        # with the own-traversal exclusion the best answer comes from the other traversal.
+        stack = place_pattern_stack(tmp_path / "s", n_places=4, per_place=8, traversals=2)
+        db = np.arange(len(stack))
+        index = build_raw_bev_index(stack, db, RawBEVConfig(size=16))
+        loc = RetrievalLocalizer(raw_bev_embed(16), index, four_places(), stack.shape, k=20)
+        queries = db[::5]
+        ranked = rank_all(image_ranker(loc.neighbours, stack, 20), queries)
+        np.testing.assert_array_equal(ranked[:, 0], queries)
+        excl = default_exclusion(
+            stack.session, stack.traversals[queries], index.item_sessions, index.traversals
+        )
+        assert "own traversal" in excl.description
+        res = recall_at_n(
+            stack.xy[queries], ranked, index.xy, radii_m=(0.1, 25), n_max=5, exclusion=excl
+        )
+        plain = recall_at_n(stack.xy[queries], ranked, index.xy, radii_m=(0.1, 25), n_max=5)
+        np.testing.assert_allclose(plain.values[0], 1.0)  # itself, 0 m away
+        # Traversals are 0.5 m apart: nothing of the other traversal lies within 0.1 m.
+        assert res.protocol.without_positive[0] == len(queries)
+        np.testing.assert_allclose(res.values[1], 1.0)  # the other traversal, same place
 
     def test_bad_size_raises(self) -> None:
         with pytest.raises(ValueError, match="size must be >= 1"):

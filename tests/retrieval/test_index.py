@@ -147,6 +147,7 @@ class TestMetadata:
             traversals=np.array([0, 0, 1, 1, 2, 2]),
         )
         assert index.session_names == ("a", "b")
+        assert index.item_sessions.tolist() == ["b", "a", "b", "a", "b", "b"]
         np.testing.assert_array_equal(index.sessions, [1, 0, 1, 0, 1, 1])
         np.testing.assert_array_equal(index.xy[:, 0], np.arange(6))
         _, i = index.search(x[[2]], 1)
