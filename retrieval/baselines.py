@@ -28,7 +28,8 @@ import torch
 import torch.nn.functional as F
 
 from retrieval.index import DescriptorIndex, IndexConfig, build_index
-from retrieval.localizer import Embed, RetrievalLocalizer, embed_stack_images
+from retrieval.index_map import embed_stack_images
+from retrieval.localizer import Embed, RetrievalLocalizer
 from toolkit.config import param
 from toolkit.errors import DatasetError
 from toolkit.places import PlaceTable

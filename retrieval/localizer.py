@@ -20,7 +20,8 @@ at which unmasked validation queries have a mean PDV entropy of ``target_entropy
 unchanged, unmasked query must sit well below 1 nat, yet not at 0, where the PDV would be
 one-hot and ``-log p`` (the continuous evidence) would carry no gradation. The entropy is
 monotone in ``tau`` (it rises from the ties at the minimum to its large-tau limit), so
-bisection finds it. ``mapdiag index`` calibrates and stores tau in the index header.
+bisection finds it. ``mapdiag index`` (:mod:`retrieval.index_map`) calibrates it and stores
+it in the index header.
 """
 
 from __future__ import annotations
@@ -28,19 +29,14 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 
-from retrieval.index import DescriptorIndex, IndexConfig, build_index
-from toolkit.config import to_dict
+from retrieval.index import DescriptorIndex
 from toolkit.errors import ConfigError, DatasetError
 from toolkit.places import PlaceTable
-from toolkit.splits import SplitConfig, map_splits
-from toolkit.stacks import ImageStack
 
 log = logging.getLogger(__name__)
 
@@ -300,185 +296,3 @@ class RetrievalLocalizer:
             margin=float(margin if margin is not None else head.get("margin", 1.0)),
             batch_size=batch_size,
         )
-
-
-def embed_stack_images(
-    embed: Embed,
-    stack: ImageStack,
-    indices: np.ndarray,
-    *,
-    batch_size: int = 64,
-    progress: bool = False,
-) -> np.ndarray:
-    """float32 ``[N, dim]`` descriptors of ``stack`` images ``indices`` with any ``embed``."""
-    from tqdm.auto import tqdm
-
-    out = []
-    with torch.no_grad():
-        for s in tqdm(range(0, len(indices), batch_size), desc="embed", disable=not progress):
-            images = torch.from_numpy(stack.float_images(np.asarray(indices[s : s + batch_size])))
-            out.append(embed(images).detach().float().cpu().numpy())
-    if not out:
-        raise DatasetError(f"{stack.path}: no images to embed")
-    return np.concatenate(out)
-
-
-@dataclass(frozen=True)
-class MapIndex:
-    """What :func:`build_map_index` made: the index, where it went, and its calibration."""
-
-    index: DescriptorIndex
-    out: Path
-    temperature: float
-    val_queries: int
-    val_mean_entropy_nat: float
-
-
-def build_map_index(
-    map_stack: ImageStack,
-    embed: Embed,
-    place_table: PlaceTable,
-    out: str | Path,
-    config: IndexConfig | None = None,
-    *,
-    spacing_m: float = 0.0,
-    split: SplitConfig | None = None,
-    k: int = 25,
-    margin: float = 1.0,
-    target_entropy_nat: float = 0.3,
-    batch_size: int = 64,
-    header: dict[str, Any] | None = None,
-    progress: bool = True,
-) -> MapIndex:
-    """Embed the map session's training images, index them, calibrate tau, save to ``out``.
-
-    Steps: the descriptor's own train/val/test split of the map stack (``split``: pass the
-    checkpoint's, so validation images never enter the database) -> the database sampled
-    every ``spacing_m`` of path per traversal -> embed + index -> tau calibrated on the
-    validation images (unmasked) -> ``out`` written with k, margin, tau and ``header``.
-    """
-    from retrieval.pairs import database_indices
-
-    split = split or SplitConfig()
-    splits = map_splits(map_stack.traversals, np.ones(len(map_stack), dtype=bool), split)
-    train = splits.train
-    db = train[database_indices(map_stack.xy[train], spacing_m, map_stack.traversals[train])]
-    z = embed_stack_images(embed, map_stack, db, batch_size=batch_size, progress=progress)
-    index = build_index(
-        z,
-        map_stack.poses[db],
-        map_stack.places[db],
-        config,
-        session=map_stack.session,
-        image_index=db,
-        stamps=map_stack.stamps[db],
-        traversals=map_stack.traversals[db],
-    )
-    localizer = RetrievalLocalizer(
-        embed, index, place_table, map_stack.shape, k=k, margin=margin, batch_size=batch_size
-    )
-    d, columns = stack_neighbours(localizer, map_stack, splits.val)
-    tau = calibrate_temperature(
-        d, columns, len(place_table), target_entropy_nat=target_entropy_nat, margin=margin
-    )
-    pdv = pdv_from_neighbours(d, columns, len(place_table), tau, margin).double()
-    entropy = float(-(pdv * torch.log(pdv.clamp_min(1e-300))).sum(dim=1).mean())
-    index.header.update(
-        {
-            **(header or {}),
-            "input_shape": list(map_stack.shape),
-            "stack": str(map_stack.path),
-            "spacing_m": spacing_m,
-            "split": to_dict(split),
-            "k": k,
-            "margin": margin,
-            "temperature": tau,
-            "calibration": {
-                "target_entropy_nat": target_entropy_nat,
-                "val_queries": len(splits.val),
-                "mean_entropy_nat": entropy,
-            },
-        }
-    )
-    index.save(out)
-    log.info("%s: %r, tau %.4g (val mean entropy %.3f nat)", out, index, tau, entropy)
-    return MapIndex(index, Path(out), tau, len(splits.val), entropy)
-
-
-def stack_neighbours(
-    localizer: RetrievalLocalizer, stack: ImageStack, indices: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Top-``K`` neighbours of stack images ``indices``, read one batch at a time.
-
-    Returns:
-        ``(distances [N, K], place columns [N, K])`` (column -1: no neighbour / no place).
-    """
-    d_all, c_all = [], []
-    for s in range(0, len(indices), localizer.batch_size):
-        chunk = np.asarray(indices[s : s + localizer.batch_size])
-        d, idx = localizer.neighbours(torch.from_numpy(stack.float_images(chunk)))
-        d_all.append(d)
-        c_all.append(localizer.columns(idx))
-    if not d_all:
-        raise DatasetError(f"{stack.path}: no query images")
-    return np.concatenate(d_all), np.concatenate(c_all)
-
-
-def index_map(
-    stacks: str | Path,
-    checkpoint: str | Path,
-    out: str | Path,
-    config: IndexConfig | None = None,
-    *,
-    spacing_m: float | None = None,
-    device: str = "auto",
-    k: int = 25,
-    margin: float = 1.0,
-    target_entropy_nat: float = 0.3,
-    batch_size: int = 64,
-    progress: bool = True,
-) -> MapIndex:
-    """``mapdiag index``: the database of a trained descriptor over a preprocessed map session.
-
-    The split and the database spacing default to the ones the descriptor was trained and
-    validated with (read from the checkpoint header), so its validation and test images stay
-    out of the database.
-    """
-    from retrieval.embed import as_device, load_descriptor
-    from toolkit.checkpoint import read_header
-    from toolkit.config import from_dict
-    from toolkit.preprocess import open_stacks
-
-    result = open_stacks(stacks)
-    head = read_header(checkpoint)
-    trained = head.get("config", {})
-    split = from_dict(SplitConfig, trained["split"]) if "split" in trained else SplitConfig()
-    spacing = float(trained.get("database_spacing_m", 0.0)) if spacing_m is None else spacing_m
-    dev = as_device(device)
-    model = load_descriptor(checkpoint, dev)
-
-    def embed(x: torch.Tensor) -> torch.Tensor:
-        return model.embed(x.to(dev, torch.float32))
-
-    return build_map_index(
-        result.stacks[result.map_session],
-        embed,
-        result.places,
-        out,
-        config,
-        spacing_m=spacing,
-        split=split,
-        k=k,
-        margin=margin,
-        target_entropy_nat=target_entropy_nat,
-        batch_size=batch_size,
-        header={
-            "descriptor": {
-                "checkpoint": str(Path(checkpoint).resolve()),
-                "architecture": head.get("architecture"),
-                "input_shape": head.get("input_shape"),
-            },
-            "places_csv": str((result.out / "places.csv").resolve()),
-        },
-        progress=progress,
-    )

@@ -41,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from retrieval.index import IndexConfig
-    from retrieval.localizer import index_map
+    from retrieval.index_map import index_map
     from toolkit.config import from_args
 
     made = index_map(

@@ -13,9 +13,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from retrieval.index import DescriptorIndex, IndexConfig, build_index
+from retrieval.index_map import build_map_index
 from retrieval.localizer import (
     RetrievalLocalizer,
-    build_map_index,
     calibrate_temperature,
     pdv_from_neighbours,
     place_scores,
