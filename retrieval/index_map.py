@@ -22,6 +22,7 @@ from retrieval.localizer import (
     Embed,
     RetrievalLocalizer,
     calibrate_temperature,
+    mean_entropy,
     pdv_from_neighbours,
 )
 from toolkit.config import to_dict
@@ -112,8 +113,7 @@ def build_map_index(
     tau = calibrate_temperature(
         d, columns, len(place_table), target_entropy_nat=target_entropy_nat, margin=margin
     )
-    pdv = pdv_from_neighbours(d, columns, len(place_table), tau, margin).double()
-    entropy = float(-(pdv * torch.log(pdv.clamp_min(1e-300))).sum(dim=1).mean())
+    entropy = mean_entropy(pdv_from_neighbours(d, columns, len(place_table), tau, margin))
     index.header.update(
         {
             **(header or {}),

@@ -87,8 +87,9 @@ def pdv_from_neighbours(
     return torch.softmax(-scores / temperature, dim=1).float()
 
 
-def _mean_entropy(scores_fn: Callable[[float], torch.Tensor], tau: float) -> float:
-    p = torch.softmax(-scores_fn(tau) / tau, dim=1)
+def mean_entropy(pdv: torch.Tensor) -> float:
+    """Mean over rows of ``-sum p log p`` (nats) of a PDV ``[B, P]``."""
+    p = pdv.double()
     return float(-(p * torch.log(p.clamp_min(1e-300))).sum(dim=1).mean())
 
 
@@ -112,23 +113,32 @@ def calibrate_temperature(
     d = np.asarray(distances, dtype=np.float64)
     gaps = (d[:, -1:] - d)[np.isfinite(d)]
     scale = float(np.median(gaps[gaps > 0])) if (gaps > 0).any() else 1.0
+    # Only the absent places' scores move with tau (d_K + margin * tau): split them off once,
+    # so each bisection step is a few numpy operations on [Q, P].
+    base = place_scores(d, columns, n_places, 0.0, 0.0).numpy()
+    absent = place_scores(d, columns, n_places, 1.0, 1.0).numpy() != base
 
-    def scores(tau: float) -> torch.Tensor:
-        return place_scores(d, columns, n_places, tau, margin)
+    def entropy_at(log_tau: float) -> float:
+        tau = math.exp(log_tau)
+        logits = -(base + absent * (margin * tau)) / tau
+        logits -= logits.max(axis=1, keepdims=True)
+        p = np.exp(logits)
+        p /= p.sum(axis=1, keepdims=True)
+        return float(-(p * np.log(np.maximum(p, 1e-300))).sum(axis=1).mean())
 
     lo, hi = math.log(scale * 1e-6), math.log(scale * 1e6)
-    top = _mean_entropy(scores, math.exp(hi))
+    top = entropy_at(hi)
     if target_entropy_nat >= top:
         raise ConfigError(
             f"a mean PDV entropy of {target_entropy_nat} nat is out of reach (at most "
             f"{top:.3f} nat with {n_places} places and margin {margin}); lower the target"
         )
-    if _mean_entropy(scores, math.exp(lo)) >= target_entropy_nat:
+    if entropy_at(lo) >= target_entropy_nat:
         log.warning("temperature calibration: entropy stays above the target (tied neighbours)")
         return math.exp(lo)
     for _ in range(60):  # bisection in log tau; 60 halvings of a 27.6 range: ~1e-17 relative
         mid = 0.5 * (lo + hi)
-        if _mean_entropy(scores, math.exp(mid)) < target_entropy_nat:
+        if entropy_at(mid) < target_entropy_nat:
             lo = mid
         else:
             hi = mid

@@ -17,6 +17,7 @@ from retrieval.index_map import build_map_index
 from retrieval.localizer import (
     RetrievalLocalizer,
     calibrate_temperature,
+    mean_entropy,
     pdv_from_neighbours,
     place_scores,
 )
@@ -205,8 +206,7 @@ class TestCalibration:
         d = np.sort(rng.random((20, 6)) * 5, axis=1)
         cols = rng.integers(0, 8, size=(20, 6))
         tau = calibrate_temperature(d, cols, 8, target_entropy_nat=target)
-        p = pdv_from_neighbours(d, cols, 8, tau).double()
-        mean_h = float(-(p * torch.log(p.clamp_min(1e-300))).sum(1).mean())
+        mean_h = mean_entropy(pdv_from_neighbours(d, cols, 8, tau))
         assert mean_h == pytest.approx(target, abs=1e-4)
 
     def test_unreachable_target_raises(self) -> None:
