@@ -36,15 +36,15 @@ Exact per-point definition (``f32``: float32 operations, the scan dtype; angles 
 
 Empty bins (fewer than ``min_points_per_bin`` points) are 0; as in the C++ code (which fills with
 -1000 and resets untouched bins to 0) a bin whose highest point is below zero keeps its negative
-value. Points beyond ``max_range_m`` are dropped (the C++ ``continue``; the Python port clamps
-them into the last ring instead). tests/toolkit/test_scancontext.py checks bit-for-bit
+value. Points beyond ``max_range_m`` are dropped (the C++ ``continue``; PyICP-SLAM clamps them
+into the last ring instead). tests/toolkit/test_scancontext.py checks bit-for-bit
 agreement with a per-point loop over exactly these operations.
 
 Why the vectorised code computes the angle in float32: a float64 ``arctan2`` over a whole scan
 costs as much as the rest together. The float32 one is accurate to a few ulps, so it gives the
 float64 sector for every point except those within a hair of a sector edge
-(:data:`_EDGE_MARGIN` sectors, about 60 of a 127k-point scan); those few are recomputed with
-``math.atan2``. That also makes the result independent of numpy's SIMD dispatch: numpy's
+(:data:`_EDGE_MARGIN_PER_SECTOR` times ``sectors``, about 55 of a 127k-point KITTI scan); those
+few are recomputed with ``math.atan2``. That also makes the result independent of numpy's SIMD dispatch: numpy's
 float64 ``arctan2`` (SVML on AVX-512) differs from libm in the last bit for ~7% of inputs.
 """
 
@@ -65,9 +65,10 @@ from toolkit.errors import ConfigError
 log = logging.getLogger(__name__)
 
 _TWO_PI = 2.0 * math.pi
-#: Width, in sectors, of the band around each sector edge where the float32 angle is not
-#: trusted. float32 ``arctan2`` is within a few ulps (< 1e-6 rad), i.e. below 1e-5 sectors for
-#: 60 sectors; 2**-18 sectors per sector is ~20x that. A test checks the bound on real scans.
+#: Half-width, in sectors per sector, of the band around each sector edge where the float32
+#: angle is not trusted. float32 ``arctan2`` is good to a few ulps (< 1e-6 rad): on KITTI the
+#: float32 sector coordinate is within 4.9e-6 of the float64 one at 60 sectors, against a band
+#: of 60 * 2**-18 = 2.3e-4 (45x); a test checks the bound on a real scan.
 _EDGE_MARGIN_PER_SECTOR = 2.0**-18
 #: Bin indices are built exactly in float32 arithmetic, so rings * sectors stays below 2**24.
 _MAX_BINS = 2**24 - 2
@@ -149,15 +150,14 @@ class ScanContextConfig:
 _STREAMS = 64
 
 
-def _sector_exact(x: np.ndarray, y: np.ndarray, sectors: int, ceil: bool) -> np.ndarray:
-    """float32 sector (1-based for ``ceil``, 0-based for ``floor``) of a few points, by the
-    float64 definition with libm's ``atan2`` (``math.atan2``), so it is the same on every CPU."""
-    theta = np.fromiter(map(math.atan2, y.tolist(), x.tolist()), np.float64, len(x))
-    theta[theta < 0] += _TWO_PI
-    t = theta / _TWO_PI * sectors
-    if ceil:
-        return np.clip(np.ceil(t), 1, sectors).astype(np.float32)
-    return np.minimum(np.floor(t), sectors - 1).astype(np.float32)
+def _sector_exact(x: list[float], y: list[float], sectors: int, ceil: bool) -> list[int]:
+    """Sectors (1-based for ``ceil``, 0-based for ``floor``) of a few points by the float64
+    definition with libm's ``atan2`` (``math.atan2``), so they are the same on every CPU."""
+    out = []
+    for theta in map(math.atan2, y, x):
+        t = (theta + _TWO_PI if theta < 0 else theta) / _TWO_PI * sectors
+        out.append(min(max(math.ceil(t), 1), sectors) if ceil else min(math.floor(t), sectors - 1))
+    return out
 
 
 def _interleaved_xyz(cloud: np.ndarray) -> np.ndarray:
@@ -182,15 +182,16 @@ def _interleaved_xyz(cloud: np.ndarray) -> np.ndarray:
     return out
 
 
-def _sectors(neg_xy: np.ndarray, config: ScanContextConfig) -> np.ndarray:
+def _sectors(neg_xy: np.ndarray, config: ScanContextConfig, work: np.ndarray) -> np.ndarray:
     """float32 ``[N]`` sector per point (1-based for ``ceil``, 0-based for ``floor``).
 
     ``atan2(-y, -x) + pi`` is the angle in ``[0, 2 pi]`` without a branch; it is taken in float32
-    for every point and in float64 (:func:`_sector_exact`) for the few near an edge.
+    for every point and in float64 (:func:`_sector_exact`) for the few near an edge. ``work``
+    (float32 ``[N]``) is scratch space.
     """
     sectors = config.sectors
     ceil = config.bin_index == "ceil"
-    t = np.arctan2(neg_xy[1], neg_xy[0])
+    t = np.arctan2(neg_xy[1], neg_xy[0], out=work)
     t *= np.float32(sectors / _TWO_PI)
     t += np.float32(sectors / 2)
     sector = np.ceil(t) if ceil else np.floor(t)
@@ -206,9 +207,9 @@ def _sectors(neg_xy: np.ndarray, config: ScanContextConfig) -> np.ndarray:
     limit = (np.float32(1) - 2 * margin).view(np.uint32)
     near_edge = np.flatnonzero(t.view(np.uint32) > limit)
     if len(near_edge):
-        sector[near_edge] = _sector_exact(
-            -neg_xy[0, near_edge], -neg_xy[1, near_edge], sectors, ceil
-        )
+        x = (-neg_xy[0, near_edge]).tolist()
+        y = (-neg_xy[1, near_edge]).tolist()
+        sector[near_edge] = _sector_exact(x, y, sectors, ceil)
     return sector
 
 
@@ -234,11 +235,12 @@ def scan_context(points: ArrayLike, config: ScanContextConfig | None = None) -> 
     rings, sectors = config.rings, config.sectors
     n_bins = rings * sectors
 
+    # Four float32 [N] buffers in all (xyz counts three): fresh memory costs page faults.
     xyz = _interleaved_xyz(cloud)
     neg_xy = xyz[:2]
-    square = neg_xy * neg_xy
-    t_r = square[0]
-    t_r += square[1]
+    t_r = neg_xy[0] * neg_xy[0]
+    work = np.multiply(neg_xy[1], neg_xy[1])
+    t_r += work
     np.sqrt(t_r, out=t_r)
     if np.isnan(t_r.max(initial=0.0)):
         raise_non_finite(cloud, slice(0, 2))
@@ -254,10 +256,18 @@ def scan_context(points: ArrayLike, config: ScanContextConfig | None = None) -> 
         first = np.float32(0)
     flat = t_r  # exact: small integers in float32
     flat *= np.float32(sectors)
-    flat += _sectors(neg_xy, config)
+    flat += _sectors(neg_xy, config, work)
     flat -= first
     np.copyto(flat, np.float32(n_bins), where=far)  # dropped points go to a spare bin
-    index = flat.astype(np.int32).astype(np.intp)  # measured faster than one float->intp cast
+    # float32 -> int32 -> intp measured faster than one float -> intp cast; the intp indices
+    # reuse the x, y rows (no longer needed, and exactly N int64 long).
+    index32 = work.view(np.int32)
+    np.copyto(index32, flat, casting="unsafe")
+    if np.dtype(np.intp).itemsize == 8:
+        index = neg_xy.reshape(-1).view(np.intp)
+        np.copyto(index, index32)
+    else:
+        index = index32.astype(np.intp)
 
     top = np.full(n_bins + 1, -np.inf, dtype=np.float32)
     with np.errstate(invalid="ignore"):  # a NaN height propagates; it is reported below

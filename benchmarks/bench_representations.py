@@ -1,0 +1,301 @@
+"""Representations: MNTH BEV and Scan Context vs a per-point Python loop and vs one pass.
+
+For each scan, side by side in one run: ``toolkit.bev.mnth_image`` (``cpu`` and ``wide``
+presets) and ``toolkit.scancontext.scan_context`` (C++ defaults), each against
+
+* per-point Python loops in the style of the public Scan Context Python code (PyICP-SLAM's
+  ``ptcloud2sc``): ``f32 loop`` follows the definition exactly (numpy float32 scalars where it
+  rounds to float32, like PyICP-SLAM's per-point numpy calls) and its output is checked equal to
+  ours bit for bit (``exact``); ``py loop`` uses plain Python floats from ``tolist()`` and
+  ``math`` (float64, not bit-exact, but the fastest loop). ``x loop`` divides the faster of the
+  two by ours. Target: >= 200x.
+* ``floor``: ``np.max(points)``, one contiguous pass over the ``[N, 4]`` array (the memory
+  floor; ``points.max(axis=0)`` is ~50x slower and is not the floor). Targets: BEV <= 10x,
+  Scan Context <= 30x, on the ~127k-point KITTI scans (the simulated scan is listed for scale).
+
+Scans: the real KITTI sequence-09 HDL-64E scans from ``<project>/../shared/data`` (or
+``$MAPDIAG_SHARED_DATA``), height offset 1.73 m (KITTI devkit sensor height), and one scan of
+the ``small`` synthetic world (``toolkit.sim``, HDL-32E; height offset = its body height); if
+``toolkit.sim`` cannot be imported, a KITTI scan subsampled to 60k points stands in, labelled so.
+
+Timing: ``--rounds`` rounds; in each, every function runs ``--inner`` times in a row on the same
+array (so each sees its own warm cache); the median over all calls is reported. Functions
+alternate within a round, so machine noise hits them alike. ``faults`` is minor page faults
+per call (memory the allocator had to fetch fresh from the kernel).
+
+Run: ``.venv/bin/python benchmarks/bench_representations.py [--rounds 15 --inner 10]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import resource
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+
+from toolkit.bev import BEVConfig, mnth_image, preset
+from toolkit.scancontext import ScanContextConfig, scan_context
+
+SHARED = Path(
+    os.environ.get("MAPDIAG_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
+)
+KITTI_HEIGHT_M = 1.73  # KITTI odometry devkit: HDL-64E ~1.73 m above the road
+F32 = np.float32
+
+
+def loop_bev(points: np.ndarray, config: BEVConfig) -> np.ndarray:
+    """Per-point MNTH, exactly the module definition (float32 scalar arithmetic)."""
+    size = config.size
+    image = np.zeros((size, size), dtype=np.float32)
+    off, lo, hi = F32(config.height_offset_m), F32(config.z_min_m), F32(config.z_max_m)
+    res, half, rng = (
+        F32(config.resolution_m),
+        F32(size / 2),
+        F32(config.z_max_m) - F32(config.z_min_m),
+    )
+    for x, y, z in points[:, :3]:
+        h = z + off
+        if lo <= h <= hi:
+            u, w = half - x / res, half - y / res
+            if 0 <= u < size and 0 <= w < size:
+                i, j = math.floor(u), math.floor(w)
+                v = (h - lo) / rng
+                if v > image[i, j]:
+                    image[i, j] = v
+    return image
+
+
+def loop_scan_context(points: np.ndarray, config: ScanContextConfig) -> np.ndarray:
+    """Per-point Scan Context (module definition, C++ ceil bins)."""
+    rings, sectors = config.rings, config.sectors
+    k_r, max_r, off = (
+        F32(rings / config.max_range_m),
+        F32(config.max_range_m),
+        F32(config.height_offset_m),
+    )
+    top = [[-math.inf] * sectors for _ in range(rings)]
+    two_pi = 2 * math.pi
+    for x, y, z in points[:, :3]:
+        r = np.sqrt(x * x + y * y)
+        if r > max_r:
+            continue
+        theta = math.atan2(float(y), float(x))
+        if theta < 0:
+            theta += two_pi
+        i = max(min(rings, math.ceil(r * k_r)), 1) - 1
+        j = max(min(sectors, math.ceil(theta / two_pi * sectors)), 1) - 1
+        h = z + off
+        if h > top[i][j]:
+            top[i][j] = h
+    desc = np.array(top, dtype=np.float32)
+    desc[desc == -np.inf] = 0.0
+    return desc
+
+
+def py_loop_bev(points: np.ndarray, config: BEVConfig) -> np.ndarray:
+    """Per-point MNTH in plain Python floats (float64): the fastest loop, not bit-exact."""
+    size = config.size
+    image = [[0.0] * size for _ in range(size)]
+    off, lo, hi, res = config.height_offset_m, config.z_min_m, config.z_max_m, config.resolution_m
+    half, span = size / 2, config.z_max_m - config.z_min_m
+    for x, y, z in points[:, :3].tolist():
+        h = z + off
+        if lo <= h <= hi:
+            u, w = half - x / res, half - y / res
+            if 0 <= u < size and 0 <= w < size:
+                row = image[math.floor(u)]
+                j = math.floor(w)
+                v = (h - lo) / span
+                if v > row[j]:
+                    row[j] = v
+    return np.array(image, dtype=np.float32)
+
+
+def py_loop_scan_context(points: np.ndarray, config: ScanContextConfig) -> np.ndarray:
+    """Per-point Scan Context in plain Python floats (float64): fastest loop, not bit-exact."""
+    rings, sectors = config.rings, config.sectors
+    k_r, max_r, off = rings / config.max_range_m, config.max_range_m, config.height_offset_m
+    top = [[-math.inf] * sectors for _ in range(rings)]
+    two_pi = 2 * math.pi
+    for x, y, z in points[:, :3].tolist():
+        r = math.sqrt(x * x + y * y)
+        if r > max_r:
+            continue
+        theta = math.atan2(y, x)
+        if theta < 0:
+            theta += two_pi
+        row = top[max(min(rings, math.ceil(r * k_r)), 1) - 1]
+        j = max(min(sectors, math.ceil(theta / two_pi * sectors)), 1) - 1
+        if z + off > row[j]:
+            row[j] = z + off
+    desc = np.array(top, dtype=np.float32)
+    desc[desc == -np.inf] = 0.0
+    return desc
+
+
+@dataclass
+class Case:
+    label: str
+    points: np.ndarray
+    kitti: bool  # the targets apply to the real ~127k-point KITTI scans
+    bev_offset_m: float
+
+
+@dataclass
+class Rep:
+    kind: str  # "BEV" or "Scan Context": which target applies
+    label: str
+    ours: Callable[[], np.ndarray]
+    loop: Callable[[], np.ndarray]
+    py_loop: Callable[[], np.ndarray]
+
+
+TARGETS = {"BEV": 10.0, "Scan Context": 30.0}  # x the floor, from the task brief
+
+
+def representations(case: Case) -> list[Rep]:
+    """Our functions and their loops, bound to one scan."""
+    pts = case.points
+    reps = []
+    for name in ("cpu", "wide"):
+        bev = preset(name, height_offset_m=case.bev_offset_m)
+        reps.append(
+            Rep(
+                "BEV",
+                f"BEV {name} {bev.size}px/{bev.resolution_m}m",
+                partial(mnth_image, pts, bev),
+                partial(loop_bev, pts, bev),
+                partial(py_loop_bev, pts, bev),
+            )
+        )
+    sc = ScanContextConfig()
+    reps.append(
+        Rep(
+            "Scan Context",
+            f"Scan Context {sc.rings}x{sc.sectors}",
+            partial(scan_context, pts, sc),
+            partial(loop_scan_context, pts, sc),
+            partial(py_loop_scan_context, pts, sc),
+        )
+    )
+    return reps
+
+
+def load_cases() -> list[Case]:
+    cases = []
+    velodyne = SHARED / "kitti09_seq09_f3_f10-14" / "velodyne"
+    paths = sorted(velodyne.glob("*.bin")) if velodyne.is_dir() else []
+    if not paths:
+        print(f"KITTI scans not found under {velodyne}: skipped")
+    for path in paths:
+        pts = np.fromfile(path, dtype="<f4").reshape(-1, 4)
+        cases.append(Case(f"KITTI 09/{path.stem}", pts, True, KITTI_HEIGHT_M))
+    try:
+        from toolkit.sim import World, sim_config
+
+        world = World(sim_config("small"), 0)
+        season = next(iter(world.traversals))
+        pts = world.simulate_scan(season, 0, 10)[0]
+        cases.append(Case("sim HDL-32E small/10", pts, False, world.config.body_height_m))
+    except Exception as exc:  # the simulator is another module: report, use the stand-in
+        print(f"toolkit.sim unavailable ({type(exc).__name__}: {exc}); using a KITTI stand-in")
+        if paths:
+            pts = np.fromfile(paths[0], dtype="<f4").reshape(-1, 4)
+            sub = pts[:: len(pts) // 60_000][:60_000].copy()
+            cases.append(Case("stand-in: KITTI sub60k", sub, False, KITTI_HEIGHT_M))
+    return cases
+
+
+def median_times(
+    fns: dict[str, Callable[[], object]], rounds: int, inner: int
+) -> dict[str, tuple[float, float]]:
+    """Median seconds per call and minor page faults per call, for each function."""
+    for fn in fns.values():
+        for _ in range(3):
+            fn()  # warm-up: caches, lazy imports, the allocator's thresholds
+    times: dict[str, list[float]] = {k: [] for k in fns}
+    faults = dict.fromkeys(fns, 0)
+    for _ in range(rounds):
+        for name, fn in fns.items():
+            f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+            for _ in range(inner):
+                t0 = time.perf_counter()
+                fn()
+                times[name].append(time.perf_counter() - t0)
+            faults[name] += resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0
+    return {k: (statistics.median(v), faults[k] / (rounds * inner)) for k, v in times.items()}
+
+
+def time_loop(fn: Callable[[], np.ndarray], repeats: int) -> tuple[float, np.ndarray]:
+    """Median seconds of ``repeats`` runs of a per-point loop, and its output."""
+    times, out = [], np.empty(0)
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=15, help="alternating rounds per scan")
+    parser.add_argument("--inner", type=int, default=10, help="consecutive calls per round")
+    parser.add_argument("--loop-repeats", type=int, default=2, help="per-point loop runs (median)")
+    args = parser.parse_args()
+
+    cases = load_cases()
+    head = (
+        f"{'scan':<22} {'points':>7} {'representation':<24} {'ours ms':>8} {'f32 loop':>9} "
+        f"{'py loop':>8} {'x loop':>7} {'>=200':>5} {'floor ms':>8} {'/floor':>6} {'target':>6} "
+        f"{'':>4} {'faults':>6} {'exact':>5}"
+    )
+    print(head)
+    print("-" * len(head))
+    summary: dict[str, list[tuple[float, float]]] = {}
+    for case in cases:
+        reps = representations(case)
+        fns: dict[str, Callable[[], object]] = {"floor": partial(np.max, case.points)}
+        fns.update({rep.label: rep.ours for rep in reps})
+        timed = median_times(fns, args.rounds, args.inner)
+        floor, _ = timed["floor"]
+        for rep in reps:
+            t_f32, ref = time_loop(rep.loop, args.loop_repeats)
+            t_py, _ = time_loop(rep.py_loop, args.loop_repeats)
+            exact = np.array_equal(rep.ours(), ref)
+            t_ours, faults = timed[rep.label]
+            target = TARGETS[rep.kind]
+            vs_loop, vs_floor = min(t_f32, t_py) / t_ours, t_ours / floor
+            ok = vs_loop >= 200 and vs_floor <= target
+            verdict = ("PASS" if ok else "FAIL") if case.kitti else "info"
+            print(
+                f"{case.label:<22} {len(case.points):>7} {rep.label:<24} {t_ours * 1e3:>8.3f} "
+                f"{t_f32 * 1e3:>9.1f} {t_py * 1e3:>8.1f} {vs_loop:>7.0f} "
+                f"{'yes' if vs_loop >= 200 else 'NO':>5} {floor * 1e3:>8.3f} {vs_floor:>6.1f} "
+                f"{target:>6.0f} {verdict:>4} {faults:>6.1f} {'yes' if exact else 'NO':>5}",
+                flush=True,
+            )
+            if case.kitti:
+                summary.setdefault(rep.label, []).append((vs_loop, vs_floor))
+    print()
+    print("KITTI scans, median over scans (targets: >= 200x the loop; BEV <= 10x, Scan Context")
+    print("<= 30x the floor):")
+    for label, rows in summary.items():
+        vs_loop = statistics.median(r[0] for r in rows)
+        vs_floor = statistics.median(r[1] for r in rows)
+        target = TARGETS["BEV" if label.startswith("BEV") else "Scan Context"]
+        print(
+            f"  {label:<24} x loop {vs_loop:>6.0f} ({'PASS' if vs_loop >= 200 else 'FAIL'})   "
+            f"/ floor {vs_floor:>5.1f} <= {target:.0f} ({'PASS' if vs_floor <= target else 'FAIL'})"
+        )
+
+
+if __name__ == "__main__":
+    main()
