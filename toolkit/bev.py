@@ -206,13 +206,32 @@ def _float32_threshold(bound: float, offset: float, lower: bool) -> np.float32:
         h = t + c
         return bool(h >= b) if lower else bool(h <= b)
 
-    toward_out = np.float32(-np.inf) if lower else np.float32(np.inf)
-    t = np.float32(b - c)
-    while not ok(t):
-        t = np.nextafter(t, -toward_out)
-    while ok(nxt := np.nextafter(t, toward_out)):
-        t = nxt
-    return t
+    # Binary search over the float32 values in their natural order (as ordered integers):
+    # walking ulp by ulp from the guess is fine far from 0, but when bound == offset the
+    # boundary sits near 0, where float32 steps are denormals and a walk takes ~2^30 steps.
+    def key(t: np.float32) -> int:
+        i = int(np.float32(t).view(np.int32))
+        return i if i >= 0 else -(i & 0x7FFFFFFF)
+
+    def value(k: int) -> np.float32:
+        bits = k if k >= 0 else (-k) | -0x80000000
+        return np.array(bits, dtype=np.int64).astype(np.int32).view(np.float32)[()]
+
+    guess = np.float32(b - c)
+    span = np.float32(max(abs(float(guess)), 1.0) * 1e-3)
+    inside, outside = (guess + span, guess - span) if lower else (guess - span, guess + span)
+    if not ok(inside) or ok(outside):
+        raise ValueError(f"cannot bracket the float32 height threshold for {bound} - {offset}")
+    lo_k, hi_k = sorted((key(inside), key(outside)))
+    # ok() holds on one side of the boundary: find the last key where it holds.
+    ok_high = ok(value(hi_k))
+    while hi_k - lo_k > 1:
+        mid = (lo_k + hi_k) // 2
+        if ok(value(mid)) == ok_high:
+            hi_k = mid
+        else:
+            lo_k = mid
+    return value(hi_k) if ok_high else value(lo_k)
 
 
 def _z_window(config: BEVConfig) -> tuple[np.float32, np.float32]:

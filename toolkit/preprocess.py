@@ -76,7 +76,8 @@ def estimate_height_offset(session: Session, samples: int = 8) -> float:
 def default_height_offset(data: Path, format: str, session: Session) -> float:
     sim_config = data / "sim" / "config.json"
     if sim_config.exists():
-        return float(read_json(sim_config)["body_height_m"])
+        saved = read_json(sim_config)
+        return float(saved.get("body_height_m", saved.get("config", {}).get("body_height_m")))
     if format in KNOWN_HEIGHT_OFFSETS_M:
         return KNOWN_HEIGHT_OFFSETS_M[format]
     offset = estimate_height_offset(session)

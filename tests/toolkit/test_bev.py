@@ -325,3 +325,17 @@ def test_nan_x_of_a_kept_point_raises() -> None:
     pts = np.array([[0.0, 0.0, 1.0], [np.nan, 0.0, 1.0]], np.float32)
     with pytest.raises(ValueError, match=r"NaN or infinite coordinates \(first at row 1"):
         mnth_image(pts, SMALL)
+
+
+def test_height_offset_equal_to_z_min_is_fast_and_exact() -> None:
+    """Regression: with height_offset_m == z_min_m the float32 threshold sits at 0, where
+    an ulp-by-ulp walk never ended (preprocessing the simulated world hung)."""
+    from toolkit.bev import BEVConfig, mnth_image
+
+    config = BEVConfig(size=8, resolution_m=1.0, height_offset_m=0.5)
+    # Heights z + 0.5: -1e-9 -> just below 0.5 (dropped? no: 0.5 - 1e-9 rounds to 0.5 in
+    # float32, so it is kept at value 0); 0.25 -> 0.75 kept at 0.25; -0.1 -> 0.4 dropped.
+    pts = np.array([[0.5, 0.5, -1e-9], [1.5, 0.5, 0.25], [2.5, 0.5, -0.1]], np.float32)
+    img = mnth_image(pts, config)
+    assert img[3, 3] == 0.0 and img[2, 3] == np.float32(0.25) and img[1, 3] == 0.0
+    assert np.count_nonzero(img) == 1
