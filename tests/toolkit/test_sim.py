@@ -3,11 +3,18 @@
 from __future__ import annotations
 
 import hashlib
+import io
+import json
+import subprocess
+import sys
+from contextlib import redirect_stderr, redirect_stdout
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from diagnosis.cli import main
 from toolkit.config import from_dict
 from toolkit.datasets import open_session
 from toolkit.datasets.nclt import read_groundtruth, read_velodyne_sync
@@ -28,16 +35,34 @@ from toolkit.sim import (
 from toolkit.sim.seasons import occupancy_schedule
 
 STATIC_KINDS = {"building", "wall", "fence", "hedge", "pole", "shelter"}
+MOVABLE = ["car", "bench", "table", "bin", "planter"]
+
+
+@dataclass(frozen=True)
+class Tiny:
+    root: Path
+    summary: SimSummary
+    printed: str
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, SimSummary]:
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> Tiny:
+    """The tiny world of seed 3, written end to end by ``mapdiag simulate OUT --size tiny``."""
     root = tmp_path_factory.mktemp("tiny")
-    return root, simulate(root, "tiny", 0, progress=False, workers=1)
+    printed = io.StringIO()
+    with redirect_stdout(printed), redirect_stderr(io.StringIO()):
+        assert main(["simulate", str(root), "--size", "tiny", "--seed", "3"]) == 0
+    summary = simulate(root, "tiny", 3, progress=False)  # complete already: returns its summary
+    return Tiny(root, summary, printed.getvalue())
+
+
+@pytest.fixture(scope="module")
+def tiny_world(tiny: Tiny) -> World:
+    return load_world(tiny.root)
 
 
 EXACT = {
-    "route_length_m": 60.0,
+    "route_length_m": 40.0,
     "map_traversals": 1,
     "range_noise_m": 0.0,
     "dropout": 0.0,
@@ -51,6 +76,11 @@ def exact(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("exact")
     simulate(root, "tiny", 5, config=sim_config("tiny", **EXACT), progress=False, workers=1)
     return root
+
+
+@pytest.fixture(scope="module")
+def exact_world(exact: Path) -> World:
+    return load_world(exact)
 
 
 def file_hashes(root: Path) -> dict[str, str]:
@@ -89,12 +119,9 @@ class TestConfig:
 
 
 class TestDeterminism:
-    def test_same_seed_gives_identical_files(
-        self, tiny: tuple[Path, SimSummary], tmp_path: Path
-    ) -> None:
-        root, _ = tiny
-        simulate(tmp_path, "tiny", 0, progress=False, workers=1)
-        first, second = file_hashes(root), file_hashes(tmp_path)
+    def test_same_seed_gives_identical_files(self, tiny: Tiny, tmp_path: Path) -> None:
+        simulate(tmp_path, "tiny", 3, progress=False, workers=1)
+        first, second = file_hashes(tiny.root), file_hashes(tmp_path)
         assert len(first) > 1200  # every scan, its ids, the CSVs, the truth, the picture
         assert first.keys() == second.keys()
         assert [k for k in first if first[k] != second[k]] == []
@@ -102,22 +129,30 @@ class TestDeterminism:
     def test_files_do_not_depend_on_the_number_of_processes(
         self, exact: Path, tmp_path: Path
     ) -> None:
-        simulate(tmp_path, "tiny", 5, config=sim_config("tiny", **EXACT), progress=False, workers=2)
+        # A fresh interpreter has not loaded open3d, so workers=2 really forks two processes.
+        script = (
+            "import json, sys; from toolkit.sim import sim_config, simulate; "
+            "simulate(sys.argv[1], 'tiny', 5, config=sim_config('tiny', **json.loads(sys.argv[2])),"
+            " progress=False, workers=2)"
+        )
+        cwd = Path(__file__).resolve().parents[2]
+        subprocess.run(
+            [sys.executable, "-c", script, str(tmp_path), json.dumps(EXACT)], check=True, cwd=cwd
+        )
         first, second = file_hashes(exact), file_hashes(tmp_path)
         assert first.keys() == second.keys()
         assert [k for k in first if first[k] != second[k]] == []
 
-    def test_different_seed_gives_a_different_world(self, tiny: tuple[Path, SimSummary]) -> None:
-        world = load_world(tiny[0])
+    def test_different_seed_gives_a_different_world(self, tiny_world: World) -> None:
         other = World(sim_config("tiny"), 1)
-        assert other.digest() != world.digest()
-        assert not np.allclose(other.roads.nodes, world.roads.nodes)
+        assert other.digest() != tiny_world.digest()
+        assert not np.allclose(other.roads.nodes, tiny_world.roads.nodes)
 
 
 class TestNcltLayout:
-    def test_reader_opens_every_season(self, tiny: tuple[Path, SimSummary]) -> None:
-        root, summary = tiny
-        lo, hi = load_world(root).bounds()
+    def test_reader_opens_every_season(self, tiny: Tiny, tiny_world: World) -> None:
+        root, summary = tiny.root, tiny.summary
+        lo, hi = tiny_world.bounds()
         for season in SEASONS:
             session = open_session("nclt", root, season)
             assert len(session) == summary.scans[season] > 80
@@ -127,10 +162,8 @@ class TestNcltLayout:
             assert (xy > lo).all() and (xy < hi).all()
             np.testing.assert_allclose(session.positions[:, 2], 0.5, atol=0.15)
 
-    def test_reader_poses_are_noisy_copies_of_the_true_poses(
-        self, tiny: tuple[Path, SimSummary]
-    ) -> None:
-        root, _ = tiny
+    def test_reader_poses_are_noisy_copies_of_the_true_poses(self, tiny: Tiny) -> None:
+        root = tiny.root
         session = open_session("nclt", root, "2012-08-04")
         truth = true_pose_of(root, "2012-08-04", session.stamps)
         dt, dr = pose_error(session.poses, truth)
@@ -138,10 +171,8 @@ class TestNcltLayout:
         assert 0.005 < float(np.median(dt)) < 0.15 and float(dt.max()) < 0.3
         assert float(np.degrees(dr.max())) < 1.2
 
-    def test_ground_truth_rows_are_at_10_hz_between_scans(
-        self, tiny: tuple[Path, SimSummary]
-    ) -> None:
-        root, _ = tiny
+    def test_ground_truth_rows_are_at_10_hz_between_scans(self, tiny: Tiny) -> None:
+        root = tiny.root
         utime, _ = read_groundtruth(root / "ground_truth" / f"groundtruth_{MAP_SEASON}.csv")
         steps = np.diff(utime)
         within = steps[steps < 300_000_000]
@@ -151,8 +182,8 @@ class TestNcltLayout:
         assert len(utime) > 5 * len(session)
         assert not np.isin(session.stamps, utime).all()  # the reader has to interpolate
 
-    def test_velodyne_frame_is_nclt_z_down(self, tiny: tuple[Path, SimSummary]) -> None:
-        root, _ = tiny
+    def test_velodyne_frame_is_nclt_z_down(self, tiny: Tiny) -> None:
+        root = tiny.root
         path = sorted((root / MAP_SEASON / "velodyne_sync").glob("*.bin"))[3]
         raw = read_velodyne_sync(path)
         assert raw[:, 4].min() >= 0 and raw[:, 4].max() <= 31
@@ -161,8 +192,10 @@ class TestNcltLayout:
 
 
 class TestFrames:
-    def test_points_read_back_match_the_raycast_to_nclt_quantisation(self, exact: Path) -> None:
-        world = load_world(exact)
+    def test_points_read_back_match_the_raycast_to_nclt_quantisation(
+        self, exact: Path, exact_world: World
+    ) -> None:
+        world = exact_world
         for season in SEASONS:
             session = open_session("nclt", exact, season)
             poses = true_pose_of(exact, season, session.stamps)
@@ -177,8 +210,10 @@ class TestFrames:
                 np.testing.assert_array_equal(scan.labels, labels)
                 assert float(np.abs(scan.points[:, 3] - points[:, 3]).mean()) < 3.0
 
-    def test_ground_lies_body_height_below_the_sensor(self, exact: Path) -> None:
-        world = load_world(exact)
+    def test_ground_lies_body_height_below_the_sensor(
+        self, exact: Path, exact_world: World
+    ) -> None:
+        world = exact_world
         _, poses = load_true_poses(exact, MAP_SEASON)
         points, labels = world.raycast(MAP_SEASON, poses[5])
         ground = points[labels == 0]
@@ -190,16 +225,14 @@ class TestFrames:
         lowest = hits.range_m[(world.lidar.laser[hits.ray] == 0) & (hits.labels == 0)]
         assert 2.7 < float(lowest.min()) and float(lowest.max()) < 3.0
 
-    def test_raycast_rejects_a_bad_pose(self, exact: Path) -> None:
+    def test_raycast_rejects_a_bad_pose(self, exact_world: World) -> None:
         with pytest.raises(ConfigError, match="T_world_sensor"):
-            load_world(exact).raycast(MAP_SEASON, np.eye(3))
+            exact_world.raycast(MAP_SEASON, np.eye(3))
 
 
 class TestChangeTruth:
-    def test_changed_ids_are_the_objects_present_in_exactly_one_season(
-        self, tiny: tuple[Path, SimSummary]
-    ) -> None:
-        truth = load_truth(tiny[0])
+    def test_changed_ids_are_the_objects_present_in_exactly_one_season(self, tiny: Tiny) -> None:
+        truth = load_truth(tiny.root)
         assert truth.map_season == MAP_SEASON and truth.seasons == SEASONS
         for a in SEASONS:
             for b in SEASONS:
@@ -211,8 +244,8 @@ class TestChangeTruth:
         assert {"car", "bush", "crown", "construction_fence", "container", "cabin"} <= kinds
         assert not kinds & STATIC_KINDS
 
-    def test_every_labelled_point_lies_in_its_object(self, tiny: tuple[Path, SimSummary]) -> None:
-        root, _ = tiny
+    def test_every_labelled_point_lies_in_its_object(self, tiny: Tiny) -> None:
+        root = tiny.root
         truth = load_truth(root)
         season = "2012-11-17"
         changed = truth.changed_ids(MAP_SEASON, season)
@@ -234,10 +267,8 @@ class TestChangeTruth:
                 n_changed += int(sel.sum()) if oid in changed else 0
         assert n_changed > 100
 
-    def test_pedestrians_are_present_unique_per_scan_and_always_changed(
-        self, tiny: tuple[Path, SimSummary]
-    ) -> None:
-        root, summary = tiny
+    def test_pedestrians_are_present_unique_per_scan_and_always_changed(self, tiny: Tiny) -> None:
+        root, summary = tiny.root, tiny.summary
         truth = load_truth(root)
         session = open_session("nclt", root, MAP_SEASON)
         seen: set[int] = set()
@@ -248,6 +279,7 @@ class TestChangeTruth:
             dynamic = truth.is_dynamic(labels)
             same = truth.is_changed(labels, MAP_SEASON, MAP_SEASON)
             np.testing.assert_array_equal(same, dynamic)  # nothing else changes within a season
+            assert set(truth.kinds(labels[dynamic])) <= {"pedestrian"}
             ids = set(np.unique(labels[dynamic]).tolist())
             assert not ids & seen
             seen |= ids
@@ -274,24 +306,28 @@ class TestChangeRate:
         assert [len(present[k] - present[k + 1]) for k in range(3)] == [10, 10, 10]
 
     def test_changed_point_fraction_grows_with_change_rate(self) -> None:
-        fractions = []
+        # From WI to SP a rate r swaps r of the cars and furniture: changed points on them scale
+        # about with r; foliage and the construction site change alike for every rate.
+        fractions, movable = [], []
         for rate in (0.05, 0.6):
             world = World(sim_config("tiny", change_rate=rate), 0)
-            truth_lut = world.present("AU") ^ world.present(MAP_SEASON)
-            trip = world.traversals["2012-11-17"][0]
-            changed = total = 0
-            for pose in trip.poses[::12]:
-                _, labels = world.raycast("AU", pose)
-                changed += int(truth_lut[labels].sum())
+            changed_lut = world.present("SP") ^ world.present(MAP_SEASON)
+            movable_lut = np.isin([world.kind_of(i) for i in range(world.n_objects)], MOVABLE)
+            changed = moved = total = 0
+            for pose in world.traversals["2012-03-31"][0].poses[::6]:
+                _, labels = world.raycast("SP", pose)
+                changed += int(changed_lut[labels].sum())
+                moved += int((changed_lut & movable_lut)[labels].sum())
                 total += len(labels)
             fractions.append(changed / total)
-        # Foliage and the construction site change alike in both; only cars / furniture differ.
-        assert fractions[1] > 1.3 * fractions[0]
+            movable.append(moved / total)
+        assert fractions[1] > fractions[0]
+        assert movable[1] > 4 * movable[0] > 0
 
 
 class TestOutputs:
-    def test_summary_counts(self, tiny: tuple[Path, SimSummary]) -> None:
-        _, summary = tiny
+    def test_summary_counts(self, tiny: Tiny) -> None:
+        summary = tiny.summary
         assert summary.places >= 6
         assert summary.traversals == {s: 3 if s == MAP_SEASON else 1 for s in SEASONS}
         assert summary.body_height_m == 0.5
@@ -301,31 +337,32 @@ class TestOutputs:
             > summary.changed_point_fraction[MAP_SEASON]
         )
 
-    def test_png_is_written(self, tiny: tuple[Path, SimSummary]) -> None:
-        data = (tiny[0] / "sim" / "world.png").read_bytes()
+    def test_png_is_written(self, tiny: Tiny) -> None:
+        data = (tiny.root / "sim" / "world.png").read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
 
-    def test_a_different_config_into_a_complete_world_raises(
-        self, tiny: tuple[Path, SimSummary]
-    ) -> None:
+    def test_a_different_config_into_a_complete_world_raises(self, tiny: Tiny) -> None:
         with pytest.raises(ConfigError, match="overwrite"):
-            simulate(tiny[0], "tiny", 1, progress=False)
+            simulate(tiny.root, "tiny", 1, progress=False)
 
 
 class TestCli:
-    def test_simulate_runs_end_to_end_and_then_skips(
-        self, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    def test_simulate_prints_a_summary_and_a_second_call_skips(
+        self, tiny: Tiny, capsys: pytest.CaptureFixture[str]
     ) -> None:
-        from diagnosis.cli import main
-
-        argv = ["simulate", str(tmp_path), "--size", "tiny", "--seed", "3"]
-        assert main(argv) == 0
-        first = capsys.readouterr().out
-        assert "places" in first and "2012-11-17" in first
-        marker = tmp_path / "sim" / "complete.json"
+        assert "places (40 m cells" in tiny.printed and "picture:" in tiny.printed
+        for season in SEASONS:
+            assert season in tiny.printed
+        marker = tiny.root / "sim" / "complete.json"
         stamp = marker.stat().st_mtime_ns
-        assert main(argv) == 0
+        assert main(["simulate", str(tiny.root), "--size", "tiny", "--seed", "3"]) == 0
         assert "already complete" in capsys.readouterr().out
         assert marker.stat().st_mtime_ns == stamp
-        assert main([*argv, "--change-rate", "0.5"]) == 2
-        assert "overwrite" in capsys.readouterr().err
+
+    def test_another_config_into_a_complete_world_is_a_one_line_error(
+        self, tiny: Tiny, capsys: pytest.CaptureFixture[str]
+    ) -> None:
+        argv = ["simulate", str(tiny.root), "--size", "tiny", "--seed", "3", "--change-rate", "0.5"]
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert "overwrite" in err and err.count("\n") == 1

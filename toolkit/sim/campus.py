@@ -18,8 +18,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from toolkit.sim.config import SimConfig
+from toolkit.sim.construction import construction_site
 from toolkit.sim.lot import Lot, inset_quad
-from toolkit.sim.objects import ALL_SEASONS, ObjectSet, season_mask
+from toolkit.sim.objects import ALL_SEASONS, ObjectSet
+from toolkit.sim.plants import add_bush, add_tree, sign
 from toolkit.sim.route import RoadNetwork
 
 #: Keep road-side objects this far from an intersection [m] (corners stay open).
@@ -44,32 +46,6 @@ class Campus:
     slots: Slots
     sites: list[np.ndarray]
     blocks: list[tuple[str, np.ndarray]]  # (block type, inset quad [4, 2]) for rendering
-
-
-def _tree(objs: ObjectSet, x: float, y: float, rng: np.random.Generator, mask: int) -> None:
-    """A trunk (static) and one crown instance per leafy season (bare in winter)."""
-    trunk_r = rng.uniform(0.14, 0.32)
-    crown_r = rng.uniform(1.6, 3.4)
-    base = rng.uniform(2.2, 3.4)
-    top = base + rng.uniform(3.0, 6.5)
-    objs.add("trunk", [("cyl", x, y, trunk_r, 0.0, base + 0.8)], mask)
-    # Spring: small leaves; summer: full crown hanging lower; autumn: thinning (seed 000:
-    # "falling leaves" is one of NCLT's changes).
-    for season, scale, z0, z1 in (
-        (1, 0.6, base + 0.4, top - 0.6),
-        (2, 1.0, base - 0.3, top),
-        (3, 0.8, base, top - 0.3),
-    ):
-        if mask >> season & 1:
-            objs.add("crown", [("cyl", x, y, crown_r * scale, z0, z1)], season_mask([season]))
-
-
-def _bush(objs: ObjectSet, x: float, y: float, rng: np.random.Generator) -> None:
-    """Low foliage: one instance per leafy season, none in winter (bare twigs return little)."""
-    r = rng.uniform(0.5, 1.1)
-    h = rng.uniform(0.8, 1.5)
-    for season, rs, hs in ((1, 0.7, 0.8), (2, 1.0, 1.0), (3, 0.85, 0.9)):
-        objs.add("bush", [("cyl", x, y, r * rs, 0.0, h * hs)], season_mask([season]))
 
 
 def _edge_runs(lot: Lot, objs: ObjectSet, rng: np.random.Generator) -> None:
@@ -113,14 +89,19 @@ def _building(lot: Lot, objs: ObjectSet, slots: Slots, rng: np.random.Generator)
     """One building (rectangle, L or T footprint) and the furniture spots in front of it."""
     for _ in range(40):
         length, width = rng.uniform(10.0, 45.0), rng.uniform(8.0, 26.0)
-        yaw = float(rng.choice([0.0, np.pi / 2])) if rng.random() < 0.8 else rng.uniform(-0.4, 0.4)
+        yaw = (
+            (np.pi / 2 if rng.random() < 0.5 else 0.0)
+            if rng.random() < 0.8
+            else rng.uniform(-0.4, 0.4)
+        )
         cu, cv = lot.random_point(rng, border_m=5.0)
         rects = [(cu, cv, length, width, yaw)]
-        shape = rng.choice(["rect", "L", "T"], p=[0.55, 0.3, 0.15])
+        u = rng.random()
+        shape = "rect" if u < 0.55 else "L" if u < 0.85 else "T"
         if shape != "rect":
             wing_w, wing_l = rng.uniform(0.35, 0.6) * length, rng.uniform(8.0, 20.0)
-            along = 0.0 if shape == "T" else rng.choice([-1, 1]) * (length - wing_w) / 2
-            across = rng.choice([-1, 1]) * (width + wing_l) / 2
+            along = 0.0 if shape == "T" else sign(rng) * (length - wing_w) / 2
+            across = sign(rng) * (width + wing_l) / 2
             c, s = np.cos(yaw), np.sin(yaw)
             rects.append(
                 (cu + along * c - across * s, cv + along * s + across * c, wing_w, wing_l, yaw)
@@ -140,8 +121,8 @@ def _building(lot: Lot, objs: ObjectSet, slots: Slots, rng: np.random.Generator)
         half_along, half_across = (length / 2, width / 2) if face < 2 else (width / 2, length / 2)
         t = rng.uniform(-0.8, 0.8) * half_along
         off = half_across + rng.uniform(2.3, 4.0)
-        sign = 1 if face % 2 == 0 else -1
-        du, dv = (t, sign * off) if face < 2 else (sign * off, t)
+        side = 1 if face % 2 == 0 else -1
+        du, dv = (t, side * off) if face < 2 else (side * off, t)
         pu, pv = cu + du * c - dv * s, cv + du * s + dv * c
         spot_yaw = yaw if face < 2 else yaw + np.pi / 2
         if lot.place([(pu, pv, 2.0, 1.0, spot_yaw)], margin=0.2):
@@ -154,14 +135,14 @@ def _scatter(lot: Lot, objs: ObjectSet, rng: np.random.Generator, trees: int, bu
             u, v = lot.random_point(rng, border_m=1.0)
             if lot.place([(u, v, 3.0, 3.0, 0.0)], margin=0.3):
                 x, y, _ = lot.to_world(u, v)
-                _tree(objs, x, y, rng, ALL_SEASONS)
+                add_tree(objs, x, y, rng, ALL_SEASONS)
                 break
     for _ in range(bushes):
         for _ in range(10):
             u, v = lot.random_point(rng, border_m=1.0)
             if lot.place([(u, v, 2.2, 2.2, 0.0)], margin=0.2):
                 x, y, _ = lot.to_world(u, v)
-                _bush(objs, x, y, rng)
+                add_bush(objs, x, y, rng)
                 break
 
 
@@ -210,73 +191,13 @@ def _park(
         yaw = rng.uniform(0, np.pi)
         if lot.place([(u, v, 2.0, 1.0, yaw)], margin=0.3):
             slots.furniture.append(lot.to_world(u, v, yaw))
-    _scatter(lot, objs, rng, int(rng.poisson(14)), int(rng.poisson(2 * cfg.bushes_per_block)))
-
-
-def _construction_site(lot: Lot, objs: ObjectSet, rng: np.random.Generator) -> np.ndarray | None:
-    """A fenced site: trees felled after winter, fences from spring, containers and a cabin later.
-
-    Seasons (indices into SEASONS): 0 WI lawn with trees; 1 SP fences + material piles; 2 SU
-    fences + containers + cabin; 3 AU fences + cabin + containers moved (new instances).
-    """
-    for _ in range(20):
-        length, width = rng.uniform(24.0, 34.0), rng.uniform(16.0, 24.0)
-        cu, cv = lot.random_point(rng, border_m=min(length, width) / 2 + 1.0)
-        if lot.place([(cu, cv, length, width, 0.0)], margin=1.0):
-            break
-    else:
-        return None
-    site = Lot(
-        np.array(
-            [
-                lot.to_world(cu + su * length / 2, cv + sv * width / 2)[:2]
-                for su, sv in ((-1, -1), (1, -1), (1, 1), (-1, 1))
-            ]
-        )
+    _scatter(
+        lot,
+        objs,
+        rng,
+        int(rng.poisson(3.5 * cfg.trees_per_block)),
+        int(rng.poisson(2 * cfg.bushes_per_block)),
     )
-    later = season_mask([1, 2, 3])
-    for _ in range(int(rng.integers(2, 5))):
-        u, v = site.random_point(rng, 2.0)
-        if site.place([(u, v, 3.0, 3.0, 0.0)], margin=0.0):
-            x, y, _ = site.to_world(u, v)
-            _tree(objs, x, y, rng, season_mask([0]))
-    gate = int(rng.integers(4))
-    for k, (a, b) in enumerate(site.edges()):
-        d = b - a
-        n = float(np.linalg.norm(d))
-        yaw = float(np.arctan2(d[1], d[0]))
-        pieces = [(0.0, n)] if k != gate else [(0.0, 0.4 * n), (0.4 * n + 5.0, n)]
-        parts = []
-        for s0, s1 in pieces:
-            c = a + d / n * (s0 + s1) / 2
-            parts.append(site.box((float(c[0]), float(c[1]), s1 - s0, 0.05, yaw), 0.0, 2.0))
-        objs.add("construction_fence", parts, later)
-    inner = Lot(inset_quad(np.array([site.to_world(*q)[:2] for q in site.quad]), 1.5))
-
-    def drop(kind: str, size: tuple[float, float, float], mask: int) -> None:
-        for _ in range(20):
-            rect = (
-                *inner.random_point(rng, 1.0),
-                size[0],
-                size[1],
-                float(rng.choice([0.0, np.pi / 2])),
-            )
-            if inner.place([rect], margin=0.6):
-                objs.add(kind, [inner.box(rect, 0.0, size[2])], mask)
-                return
-
-    for _ in range(int(rng.integers(2, 4))):
-        drop(
-            "material",
-            (rng.uniform(2.0, 4.0), rng.uniform(1.5, 3.0), rng.uniform(0.8, 1.3)),
-            season_mask([1]),
-        )
-    drop("cabin", (6.0, 3.0, 2.8), season_mask([2, 3]))
-    # ISO 20 ft container: 6.06 x 2.44 x 2.59 m.
-    for season in (2, 3):
-        for _ in range(int(rng.integers(1, 4))):
-            drop("container", (6.06, 2.44, 2.59), season_mask([season]))
-    return np.array([site.to_world(*q)[:2] for q in site.quad])
 
 
 def _road_side(
@@ -321,7 +242,7 @@ def _road_side(
         if rng.random() < cfg.street_tree_prob:
             for s in np.arange(lo + rng.uniform(0, 5), hi, rng.uniform(8.0, 14.0)):
                 if free(s - 1.5, s + 1.5):
-                    _tree(objs, *at(s, hw + walk * 0.6), rng, ALL_SEASONS)
+                    add_tree(objs, *at(s, hw + walk * 0.6), rng, ALL_SEASONS)
         if rng.random() < 0.3:
             s = rng.uniform(lo, hi)
             if free(s - 0.5, s + 0.5):
@@ -374,7 +295,7 @@ def build_campus(cfg: SimConfig, roads: RoadNetwork, rng: np.random.Generator) -
             )
             lot = Lot(quad)
             if (i, j) in site_blocks:
-                site = _construction_site(lot, objs, rng)
+                site = construction_site(lot, objs, rng)
                 if site is not None:
                     sites.append(site)
             _edge_runs(lot, objs, rng)
@@ -384,7 +305,11 @@ def build_campus(cfg: SimConfig, roads: RoadNetwork, rng: np.random.Generator) -
                 if rng.random() < 0.5:
                     _building(lot, objs, slots, rng)
                 _scatter(
-                    lot, objs, rng, int(rng.poisson(2)), int(rng.poisson(cfg.bushes_per_block / 2))
+                    lot,
+                    objs,
+                    rng,
+                    int(rng.poisson(cfg.trees_per_block / 2)),
+                    int(rng.poisson(cfg.bushes_per_block / 2)),
                 )
             elif r < cfg.parking_block_prob + cfg.park_block_prob:
                 kind = "park"
@@ -394,7 +319,11 @@ def build_campus(cfg: SimConfig, roads: RoadNetwork, rng: np.random.Generator) -
                 for _ in range(int(rng.integers(2, 5))):
                     _building(lot, objs, slots, rng)
                 _scatter(
-                    lot, objs, rng, int(rng.poisson(4)), int(rng.poisson(cfg.bushes_per_block))
+                    lot,
+                    objs,
+                    rng,
+                    int(rng.poisson(cfg.trees_per_block)),
+                    int(rng.poisson(cfg.bushes_per_block)),
                 )
             blocks.append((kind, quad))
     for (i, j), (k, m) in roads.edges():

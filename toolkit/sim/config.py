@@ -66,7 +66,8 @@ class SimConfig:
     park_block_prob: float = param(0.15, "probability that a block is a park")
     curb_parking_prob: float = param(0.35, "probability that a road side has kerb parking")
     street_tree_prob: float = param(0.5, "probability that a road side is lined with trees")
-    bushes_per_block: float = param(4.0, "mean seasonal bushes (low foliage) per block")
+    trees_per_block: float = param(4.0, "mean trees per building block (parks: 3.5 x) [1]")
+    bushes_per_block: float = param(4.0, "mean seasonal bushes (low foliage) per block [1]")
     construction_sites: int = param(1, "construction sites appearing after the map season")
     pedestrians_per_scan: float = param(3.0, "mean pedestrians within ~30 m of each scan")
 
@@ -113,7 +114,13 @@ class SimConfig:
             "park_block_prob",
             "parking_block_prob + park_block_prob must be <= 1",
         )
+        check(self.trees_per_block >= 0, "trees_per_block", "must be >= 0")
         check(self.bushes_per_block >= 0, "bushes_per_block", "must be >= 0")
+        check(
+            self.route_length_m / self.scan_spacing_m < 65536,
+            "scan_spacing_m",
+            "gives more than 65535 scans per traversal (pedestrian ids would collide)",
+        )
         check(self.construction_sites >= 0, "construction_sites", "must be >= 0")
         check(self.pedestrians_per_scan >= 0, "pedestrians_per_scan", "must be >= 0")
 

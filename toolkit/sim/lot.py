@@ -73,11 +73,13 @@ class Lot:
         j1 = int(np.ceil((cv + ext_v - self.lo[1]) / LOT_RES_M))
         if i0 < 0 or j0 < 0 or i1 > self.shape[0] or j1 > self.shape[1]:
             return None
-        gi, gj = np.meshgrid(np.arange(i0, i1), np.arange(j0, j1), indexing="ij")
-        du = self.lo[0] + (gi + 0.5) * LOT_RES_M - cu
-        dv = self.lo[1] + (gj + 0.5) * LOT_RES_M - cv
+        ii = np.arange(i0, i1)[:, None]
+        jj = np.arange(j0, j1)[None, :]
+        du = self.lo[0] + (ii + 0.5) * LOT_RES_M - cu
+        dv = self.lo[1] + (jj + 0.5) * LOT_RES_M - cv
         inside = (np.abs(du * c + dv * s) <= hl) & (np.abs(-du * s + dv * c) <= hw)
-        return gi[inside], gj[inside]
+        gi, gj = np.nonzero(inside)
+        return gi + i0, gj + j0
 
     def place(self, rects: list[Rect], margin: float = 0.5) -> bool:
         """Reserve ``rects`` (grown by ``margin``) if they are inside the block and free."""

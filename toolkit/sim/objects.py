@@ -4,7 +4,7 @@ Every object instance has an integer id (0 is the ground) and a set of seasons i
 its shape is a list of *parts*, each a vertical extrusion: an oriented box or a vertical
 cylinder (meshed as a prism inscribed in it). One table row per part (:data:`PART_DTYPE`), so
 meshing and point-in-object tests are vectorised over all parts at once, and the same numbers
-go to ``world.json`` (parameters are rounded to 1 mm when added, so mesh and truth agree).
+go to ``world.json`` (parameters are rounded to 1 mm in the table, so mesh and truth agree).
 """
 
 from __future__ import annotations
@@ -107,18 +107,18 @@ class ObjectSet:
         for p in parts:
             if p[0] == "box":
                 _, x, y, length, width, yaw, z0, z1 = p
-                row = (oid, BOX, x, y, length, width, yaw, z0, z1)
+                self.parts.append((oid, BOX, x, y, length, width, yaw, z0, z1))
             else:
                 _, x, y, radius, z0, z1 = p
-                row = (oid, CYLINDER, x, y, radius, 0.0, 0.0, z0, z1)
-            self.parts.append(
-                (row[0], row[1], *(round(float(v), 3) for v in row[2:]))  # type: ignore[arg-type]
-            )
+                self.parts.append((oid, CYLINDER, x, y, radius, 0.0, 0.0, z0, z1))
         return oid
 
     def table(self) -> np.ndarray:
-        """The parts as a ``PART_DTYPE`` array, ordered by object id."""
-        return np.array(self.parts, dtype=PART_DTYPE)
+        """The parts as a ``PART_DTYPE`` array, ordered by object id, rounded to 1 mm."""
+        table = np.array(self.parts, dtype=PART_DTYPE)
+        for name in ("x", "y", "a", "b", "yaw", "z0", "z1"):
+            table[name] = np.round(table[name], 3)
+        return table
 
 
 def box_corners(parts: np.ndarray) -> np.ndarray:

@@ -15,7 +15,6 @@ import shutil
 import sys
 import time
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -32,89 +31,26 @@ from toolkit.datasets.nclt import (
 from toolkit.errors import ConfigError, DatasetError
 from toolkit.geometry import invert
 from toolkit.io import read_json, write_bytes, write_json
-from toolkit.sim.config import MAP_SEASON, SEASON_LABELS, SEASONS, SimConfig, sim_config
-from toolkit.sim.objects import DYNAMIC_ID_MIN, KIND_NAMES
+from toolkit.sim.config import MAP_SEASON, SEASONS, SimConfig, sim_config
+from toolkit.sim.objects import DYNAMIC_ID_MIN
 from toolkit.sim.render import render_world
+from toolkit.sim.summary import BAND_M, BEV_CELL_M, BEV_HALF_M, SimSummary, summarise
 from toolkit.sim.truth import sim_dir, write_truth
 from toolkit.sim.world import World
 
 log = logging.getLogger(__name__)
 
-#: Place cells of seeds 000/001: a 40 m x 40 m grid over world xy; a cell is a place when the
-#: map season has at least MIN_PLACE_IMAGES scans in it.
-PLACE_CELL_M = 40.0
-MIN_PLACE_IMAGES = 20
-#: The MNTH height band of seeds 000/001 [m above ground]: changes matter inside it; and the
-#: wide MNTH image of seed 001 (256 x 256 cells of 0.3 m, a 76.8 m window).
-BAND_M = (0.5, 1.5)
-BEV_CELL_M, BEV_HALF_M = 0.3, 38.4
 COMPLETE = "complete.json"
+#: Bumped whenever the same (size, seed, config) would produce different files, so that a
+#: world written by an older simulator is not mistaken for a complete one.
+SIM_VERSION = 1
 #: Scans per work item (progress granularity; results never depend on it).
 CHUNK = 48
 
 
-@dataclass(frozen=True)
-class SimSummary:
-    """What :func:`simulate` wrote (``wall_time_s`` and ``skipped`` describe this call only).
-
-    Fractions are of all returns of a season's scans; ``changed`` means the hit object is not
-    in the map season (or is a pedestrian), ``band`` restricts to returns 0.5-1.5 m above the
-    ground inside the 76.8 m MNTH window, ``cell`` to the 0.3 m cells of that window that
-    hold a return in the band (a cell is changed when it holds a changed return).
-    """
-
-    out: Path
-    size: str
-    seed: int
-    body_height_m: float
-    scans: dict[str, int]
-    traversals: dict[str, int]
-    places: int
-    cells_visited: int
-    objects: int
-    objects_by_kind: dict[str, int]
-    changed_objects: dict[str, int]
-    changed_by_kind: dict[str, dict[str, int]]
-    changed_point_fraction: dict[str, float]
-    changed_point_fraction_band: dict[str, float]
-    changed_cell_fraction_band: dict[str, float]
-    pedestrian_point_fraction: dict[str, float]
-    points_per_scan: float
-    wall_time_s: float = 0.0
-    skipped: bool = False
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    def to_dict(self) -> dict[str, Any]:
-        data = asdict(self)
-        data["out"] = str(self.out)
-        return data
-
-    def format(self) -> str:
-        """A short human-readable table."""
-        lines = [
-            f"world {self.out} (size {self.size}, seed {self.seed}, body origin "
-            f"{self.body_height_m:.2f} m above ground){' [already complete]' if self.skipped else ''}",
-            f"  {self.objects} objects, {self.places} places ({PLACE_CELL_M:.0f} m cells with >= "
-            f"{MIN_PLACE_IMAGES} map-season scans; {self.cells_visited} cells visited), "
-            f"{self.points_per_scan:.0f} points per scan",
-            "  session      label  traversals  scans  changed objects  changed pts"
-            "  in band  band cells",
-        ]
-        for s in SEASONS:
-            key = f"{MAP_SEASON}/{s}"
-            lines.append(
-                f"  {s}   {SEASON_LABELS[s]}   {self.traversals[s]:>10d}  {self.scans[s]:>5d}"
-                f"  {self.changed_objects.get(key, 0):>15d}  {self.changed_point_fraction[s]:>10.1%}"
-                f"  {self.changed_point_fraction_band[s]:>7.1%}"
-                f"  {self.changed_cell_fraction_band[s]:>10.1%}"
-            )
-        lines.append(f"  wall time {self.wall_time_s:.1f} s")
-        return "\n".join(lines)
-
-
 def run_key(size: str, seed: int, config: SimConfig) -> dict[str, Any]:
     """The resolved run configuration written to ``sim/config.json``."""
-    return {"size": size, "seed": int(seed), "config": to_dict(config)}
+    return {"version": SIM_VERSION, "size": size, "seed": int(seed), "config": to_dict(config)}
 
 
 def _outputs(out: Path) -> Iterator[Path]:
@@ -169,27 +105,15 @@ def write_groundtruth_csvs(out: Path, world: World) -> None:
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(run: dict[str, Any] | None, out: str) -> None:
-    """Per process: the world (inherited when forked, else rebuilt), one ray-casting thread."""
-    if run is not None:
-        _WORKER["world"] = World(from_dict(SimConfig, run["config"]), int(run["seed"]))
-    _WORKER["world"].threads = 1  # one process per core: open3d must not oversubscribe
-    _WORKER["out"] = Path(out)
+def _init_worker() -> None:
+    """Per forked process: the inherited world, one ray-casting thread per core."""
+    _WORKER["world"].threads = 1
 
 
-def _pool(workers: int, world: World, out: Path, run: dict[str, Any]) -> Any:
-    """A process pool; forked (no start-up cost) while open3d is not loaded, else spawned.
-
-    Forking after open3d has started its thread pool is unsafe, so only a parent that has
-    not cast a ray yet forks; results never depend on the start method.
-    """
-    ctx: Any
-    if "fork" in multiprocessing.get_all_start_methods() and "open3d" not in sys.modules:
-        _WORKER["world"] = world
-        ctx = multiprocessing.get_context("fork")
-        return ctx.Pool(workers, initializer=_init_worker, initargs=(None, str(out)))
-    ctx = multiprocessing.get_context("spawn")
-    return ctx.Pool(workers, initializer=_init_worker, initargs=(run, str(out)))
+def can_fork() -> bool:
+    """Whether scans may run in forked processes: only where ``fork`` exists and before open3d
+    is loaded (forking a process whose open3d/TBB thread pool is running is unsafe)."""
+    return "fork" in multiprocessing.get_all_start_methods() and "open3d" not in sys.modules
 
 
 def _worker_chunk(task: tuple[str, int, int, int]) -> tuple[tuple[str, int, int, int], np.ndarray]:
@@ -253,9 +177,7 @@ def _tasks(world: World) -> list[tuple[str, int, int, int]]:
     return out
 
 
-def _scan_all(
-    world: World, out: Path, run: dict[str, Any], progress: bool, workers: int
-) -> dict[str, np.ndarray]:
+def _scan_all(world: World, out: Path, progress: bool, workers: int) -> dict[str, np.ndarray]:
     from tqdm.auto import tqdm
 
     for season in SEASONS:
@@ -264,71 +186,37 @@ def _scan_all(
     tasks = _tasks(world)
     total = sum(t[3] - t[2] for t in tasks)
     results: dict[tuple[str, int, int, int], np.ndarray] = {}
+    if workers > 1 and not can_fork():
+        log.info("open3d is already loaded in this process: simulating in one process")
+        workers = 1
     if workers <= 1:
         with tqdm(total=total, desc="simulate scans", unit="scan", disable=not progress) as bar:
             for task in tasks:
                 results[task] = scan_chunk(world, out, *task)
                 bar.update(task[3] - task[2])
     else:
-        with _pool(workers, world, out, run) as pool:  # before tqdm starts its thread
-            with tqdm(total=total, desc="simulate scans", unit="scan", disable=not progress) as bar:
-                for task, stats in pool.imap_unordered(_worker_chunk, tasks):
-                    results[task] = stats
-                    bar.update(task[3] - task[2])
-        _WORKER.clear()
+        _WORKER.update(world=world, out=out)
+        try:
+            ctx = multiprocessing.get_context("fork")
+            with ctx.Pool(workers, initializer=_init_worker) as pool:  # before tqdm's thread
+                with tqdm(
+                    total=total, desc="simulate scans", unit="scan", disable=not progress
+                ) as bar:
+                    for task, stats in pool.imap_unordered(_worker_chunk, tasks):
+                        results[task] = stats
+                        bar.update(task[3] - task[2])
+        finally:
+            _WORKER.clear()
     return {s: np.concatenate([results[t] for t in tasks if t[0] == s]) for s in SEASONS}
 
 
 def _auto_workers(world: World) -> int:
     scans = sum(len(t.stamps) for trips in world.traversals.values() for t in trips)
-    # Below ~1500 scans a second process (spawned: imports + world build, seconds) hardly pays.
-    return 1 if scans < 1500 else max(1, min(2, os.cpu_count() or 1))
+    # Forked workers start in milliseconds, but each builds its scenes (BVHs) once.
+    return max(1, min(2, os.cpu_count() or 1)) if scans >= 200 and can_fork() else 1
 
 
 # --------------------------------------------------------------------------- summary
-def _summarise(world: World, out: Path, size: str, stats: dict[str, np.ndarray]) -> SimSummary:
-    cfg = world.config
-    xy = np.concatenate([t.poses[:, :2, 3] for t in world.traversals[MAP_SEASON]])
-    _, counts = np.unique(np.floor(xy / PLACE_CELL_M).astype(np.int64), axis=0, return_counts=True)
-    kinds = np.array([KIND_NAMES[int(k)] for k in world.kinds])
-    names, n_kind = np.unique(kinds, return_counts=True)
-    changed_objects: dict[str, int] = {}
-    changed_by_kind: dict[str, dict[str, int]] = {}
-    for a in SEASONS:
-        for b in SEASONS:
-            if a != b:
-                changed_objects[f"{a}/{b}"] = int((world.present(a) ^ world.present(b)).sum())
-        diff = world.present(a) ^ world.present(MAP_SEASON)
-        k, c = np.unique(kinds[diff], return_counts=True)
-        changed_by_kind[a] = {str(n): int(v) for n, v in zip(k, c)}
-
-    def frac(s: str, num: int, den: int) -> float:
-        total = stats[s][:, den].sum()
-        return float(stats[s][:, num].sum() / total) if total else 0.0
-
-    all_points = sum(int(v[:, 0].sum()) for v in stats.values())
-    all_scans = sum(len(v) for v in stats.values())
-    return SimSummary(
-        out=out,
-        size=size,
-        seed=world.seed,
-        body_height_m=cfg.body_height_m,
-        scans={s: len(stats[s]) for s in SEASONS},
-        traversals={s: len(world.traversals[s]) for s in SEASONS},
-        places=int((counts >= MIN_PLACE_IMAGES).sum()),
-        cells_visited=len(counts),
-        objects=world.n_objects,
-        objects_by_kind={str(n): int(c) for n, c in zip(names, n_kind)},
-        changed_objects=changed_objects,
-        changed_by_kind=changed_by_kind,
-        changed_point_fraction={s: frac(s, 1, 0) for s in SEASONS},
-        changed_point_fraction_band={s: frac(s, 3, 2) for s in SEASONS},
-        changed_cell_fraction_band={s: frac(s, 6, 5) for s in SEASONS},
-        pedestrian_point_fraction={s: frac(s, 4, 0) for s in SEASONS},
-        points_per_scan=all_points / max(all_scans, 1),
-    )
-
-
 def simulate(
     out: Path | str,
     size: str = "small",
@@ -350,8 +238,8 @@ def simulate(
         config: the full configuration (default: the ``size`` preset).
         progress: show a tqdm bar over the scans.
         overwrite: rewrite even when ``out`` holds a complete world (of any configuration).
-        workers: processes for the scans (default: 2 for large worlds, else 1); outputs do not
-            depend on it.
+        workers: processes for the scans (default: 2 where they can be forked, see
+            :func:`can_fork`, else 1); outputs never depend on it.
         render: write ``sim/world.png``.
     Raises:
         ConfigError: ``out`` holds a complete world of another configuration (pass
@@ -363,16 +251,18 @@ def simulate(
     run = run_key(size, seed, cfg)
     marker = sim_dir(out) / COMPLETE
     if marker.exists() and not overwrite:
-        done = read_json(marker)
-        if done.get("run") == run:
+        done = read_json(marker).get("run", {})
+        if done == run:
             log.info("%s already holds this world; nothing to do", out)
-            data = {**done["summary"], "out": out, "skipped": True}
+            data = {**read_json(marker)["summary"], "out": out, "skipped": True}
             data["wall_time_s"] = time.perf_counter() - started
             return SimSummary(**data)
-        raise ConfigError(
-            f"{out}: already holds a simulated world of another configuration "
-            f"({sim_dir(out) / 'config.json'}); pass overwrite=True (--overwrite) to replace it"
-        )
+        if {**done, "version": SIM_VERSION} != run:
+            raise ConfigError(
+                f"{out}: already holds a simulated world of another configuration "
+                f"({sim_dir(out) / 'config.json'}); pass overwrite=True (--overwrite) to replace it"
+            )
+        log.warning("%s was written by another simulator version; simulating it again", out)
     _clear(out)
     log.info("simulating the %s world, seed %d, into %s: %s", size, seed, out, run["config"])
     world = World(cfg, seed)
@@ -380,10 +270,10 @@ def simulate(
     write_truth(out, world)
     write_groundtruth_csvs(out, world)
     n_workers = _auto_workers(world) if workers is None else max(1, int(workers))
-    stats = _scan_all(world, out, run, progress, n_workers)
+    stats = _scan_all(world, out, progress, n_workers)
     if render:
         render_world(world, sim_dir(out) / "world.png")
-    summary = _summarise(world, out, size, stats)
+    summary = summarise(world, out, size, stats)
     record = summary.to_dict()
     for key in ("out", "wall_time_s", "skipped"):
         record.pop(key)

@@ -144,14 +144,15 @@ class WorldTruth:
         return self.changes[(a, b)]
 
     def is_dynamic(self, labels: np.ndarray) -> np.ndarray:
+        """bool ``[N]``: labels in the dynamic (pedestrian) id range."""
         labels = np.asarray(labels)
         return (labels >= self.dynamic_id_range[0]) & (labels <= self.dynamic_id_range[1])
 
     def is_changed(self, labels: np.ndarray, season_a: str, season_b: str) -> np.ndarray:
         """bool ``[N]``: whether each point's object differs between the seasons.
 
-        Points of dynamic objects (pedestrians) are always changed; so are points with a label
-        that is not a known object (there are none in simulated scans).
+        ``labels`` int ``[N]`` are object ids (``scan.labels``). Points of dynamic objects
+        (pedestrians) are always changed; the ground (id 0) and static structure never are.
         """
         labels = np.asarray(labels, dtype=np.int64)
         return np.isin(labels, self.changed_ids(season_a, season_b)) | self.is_dynamic(labels)
@@ -166,11 +167,10 @@ class WorldTruth:
     def kinds(self, labels: np.ndarray) -> np.ndarray:
         """Kind name per label (``"pedestrian"`` for dynamic ids), object array ``[N]``."""
         labels = np.asarray(labels, dtype=np.int64)
-        names = {i: o.kind for i, o in self.objects.items()}
-        return np.array(
-            ["pedestrian" if self.is_dynamic(v) else names.get(int(v), "unknown") for v in labels],
-            dtype=object,
-        )
+        names = np.array([*(self.objects[i].kind for i in range(len(self.objects))), "pedestrian"])
+        out = names[np.clip(labels, 0, len(self.objects))].astype(object)
+        out[(labels >= len(self.objects)) & ~self.is_dynamic(labels)] = "unknown"
+        return out
 
     @classmethod
     def from_world(cls, world: World) -> WorldTruth:

@@ -10,7 +10,7 @@ or the process in which scans are simulated.
 from __future__ import annotations
 
 import hashlib
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -27,6 +27,9 @@ from toolkit.sim.objects import (
 )
 from toolkit.sim.route import RoadNetwork, Traversal, build_roads, plan_sessions
 from toolkit.sim.seasons import add_cars, add_furniture
+
+if TYPE_CHECKING:
+    from toolkit.sim.truth import WorldTruth
 
 #: Random streams (second seed word) per purpose.
 _ROADS, _CAMPUS, _MOVABLE, _PLAN, _SCAN = range(5)
@@ -72,7 +75,7 @@ class World:
         )
         self.lidar = Hdl32e(config)
         self._reflectivity = self._object_reflectivity()
-        self._road = self._road_raster()
+        self._road: tuple[np.ndarray, np.ndarray] | None = None
         self._scenes: dict[str, tuple[Any, np.ndarray]] = {}
         #: open3d ray-casting threads (0 = all cores; worker processes use 1 each).
         self.threads = 0
@@ -100,11 +103,21 @@ class World:
         return np.stack([flat.min(axis=0), flat.max(axis=0)])
 
     def digest(self) -> str:
-        """SHA-256 of the object table: tells whether a rebuilt world is the one written."""
+        """SHA-256 of objects and traversals: tells whether a rebuilt world is the one written."""
         h = hashlib.sha256(self.parts.tobytes())
         h.update(self.kinds.tobytes())
         h.update(self.masks.tobytes())
+        for season in SEASONS:
+            for trip in self.traversals[season]:
+                h.update(trip.stamps.tobytes())
+                h.update(trip.poses.tobytes())
         return h.hexdigest()
+
+    def truth(self) -> WorldTruth:
+        """The exact change truth of this world (what ``load_truth`` reads back)."""
+        from toolkit.sim.truth import WorldTruth
+
+        return WorldTruth.from_world(self)
 
     # ------------------------------------------------------------------ ray casting
     def _object_reflectivity(self) -> np.ndarray:
@@ -196,6 +209,8 @@ class World:
         # Dynamic ids (>= 2^31) map onto the extra last entry: the pedestrian reflectivity.
         refl = self._reflectivity[np.minimum(hits.labels, self.n_objects)]
         ground = np.flatnonzero(hits.labels == 0)
+        if self._road is None:
+            self._road = self._road_raster()
         raster, lo = self._road
         T = T_world_sensor
         xy = xyz_sensor[ground] @ T[:2, :3].T + T[:2, 3]
