@@ -215,7 +215,7 @@ def _float32_threshold(bound: float, offset: float, lower: bool) -> np.float32:
 
     def value(k: int) -> np.float32:
         bits = k if k >= 0 else (-k) | -0x80000000
-        return np.array(bits, dtype=np.int64).astype(np.int32).view(np.float32)[()]
+        return np.float32(np.array(bits, dtype=np.int64).astype(np.int32).view(np.float32)[()])
 
     guess = np.float32(b - c)
     span = np.float32(max(abs(float(guess)), 1.0) * 1e-3)
@@ -293,9 +293,9 @@ def mnth_image(points: ArrayLike, config: BEVConfig | None = None) -> np.ndarray
     np.subtract(np.float32(size / 2), uw, out=uw)
     if not (np.isfinite(uw.max(initial=0.0)) and np.isfinite(uw.min(initial=0.0))):
         raise_non_finite(cloud, slice(0, 2))
-    miss = uw >= 0
-    miss &= uw < size
-    miss = miss[0] & miss[1]
+    lands = uw >= 0
+    lands &= uw < size
+    miss = lands[0] & lands[1]
     np.logical_not(miss, out=miss)
     with np.errstate(invalid="ignore"):  # far misses overflow int32; they go to the spare cell
         ij = uw.astype(np.int32)  # truncation is floor for every u, w >= 0 that lands

@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("diagnosis.cli.simulate", "write the synthetic cross-season world (NCLT layout)"),
     "preprocess": ("diagnosis.cli.preprocess", "turn sessions into on-disk BEV image stacks"),
     "info": ("diagnosis.cli.info", "describe a dataset: sessions, scans, extent, places"),
+    "localize": ("diagnosis.cli.localize", "place accuracy and recall@N of the localizers"),
     "train-classifier": ("diagnosis.cli.train_classifier", "train the place classifier localizer"),
     "train-descriptor": ("diagnosis.cli.train_descriptor", "train the retrieval descriptor"),
     "index": ("diagnosis.cli.index", "build the retrieval database of a trained descriptor"),

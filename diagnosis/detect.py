@@ -1,0 +1,208 @@
+"""The detection step: a localizer and a live session's image stack -> change maps on disk.
+
+``detect(localizer, stack, config, out)`` is what ``mapdiag detect`` and the notebooks call.
+Under ``torchrun`` the WFM detector shards the live images over the ranks (each image's
+windows depend on its id only, so the maps equal a one-process run) and rank 0 gathers and
+writes them. Relevance feedback (DSL) moves between images by design, so it runs on rank 0.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+import torch.distributed as torch_dist
+
+from diagnosis.dsl import DSLConfig, run_dsl
+from diagnosis.engine import localize
+from diagnosis.fusion import query_values
+from diagnosis.localizer import Localizer
+from diagnosis.wfm import ChangeMaps, WFMConfig, detect_wfm
+from toolkit.config import param, to_dict
+from toolkit.errors import ConfigError
+from toolkit.io import read_json, read_npy, write_json, write_npy
+from toolkit.stacks import ImageStack
+from toolkit.training import Dist
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class LiveConfig:
+    every: int = param(8, "use every k-th live image that lies in a place class")
+    max_images: int = param(0, "cap on the number of live images (0 = no cap)")
+    batch_images: int = param(16, "live images per detector call")
+
+    def __post_init__(self) -> None:
+        if self.every < 1 or self.batch_images < 1 or self.max_images < 0:
+            raise ValueError("every and batch_images must be >= 1, max_images >= 0")
+
+
+@dataclass(frozen=True)
+class DetectConfig:
+    method: Literal["wfm", "dsl"] = param("wfm", "wfm (seed 001) or dsl (seed 000)")
+    live: LiveConfig = field(default_factory=LiveConfig)
+    wfm: WFMConfig = field(default_factory=WFMConfig)
+    dsl: DSLConfig = field(default_factory=DSLConfig)
+
+
+def live_indices(stack: ImageStack, config: LiveConfig) -> np.ndarray:
+    """Stack indices of the live images to diagnose: in a place class, every k-th."""
+    idx = np.flatnonzero(stack.places >= 0)[:: config.every]
+    return idx[: config.max_images] if config.max_images else idx
+
+
+@dataclass
+class Detection:
+    """Change maps of live images and the queries that made them (numpy, CPU).
+
+    Attributes:
+        maps: float32 ``[B, H, W]`` (higher = change), in the live BEV image's pixels.
+        image_ids: int64 ``[B]`` indices into the live stack.
+        windows: int64 ``[B, M, 4]``; ranks, entropy, probs, values: ``[B, M]`` per query;
+            active: bool ``[B, M]`` which queries were made (all, for WFM).
+        mode: mask mode of the queries; meta: configuration and localizer accuracy.
+    """
+
+    maps: np.ndarray
+    image_ids: np.ndarray
+    windows: np.ndarray
+    ranks: np.ndarray
+    entropy: np.ndarray
+    probs: np.ndarray
+    values: np.ndarray
+    active: np.ndarray
+    mode: str
+    meta: dict[str, Any]
+
+    ARRAYS = ("maps", "image_ids", "windows", "ranks", "entropy", "probs", "values", "active")
+
+    def save(self, out: str | Path) -> Path:
+        out = Path(out)
+        for name in self.ARRAYS:
+            write_npy(out / f"{name}.npy", getattr(self, name))
+        write_json(out / "detection.json", {**self.meta, "mode": self.mode})  # written last
+        return out
+
+    @classmethod
+    def load(cls, out: str | Path) -> Detection:
+        out = Path(out)
+        if not (out / "detection.json").exists():
+            raise ConfigError(f"{out}: no detection here (detection.json missing)")
+        meta = read_json(out / "detection.json")
+        arrays = {name: read_npy(out / f"{name}.npy") for name in cls.ARRAYS}
+        return cls(**arrays, mode=meta.pop("mode"), meta=meta)
+
+
+def _from_maps(maps: ChangeMaps) -> dict[str, np.ndarray]:
+    q = maps.queries
+    return {
+        "maps": maps.maps.numpy(),
+        "image_ids": maps.image_ids,
+        "windows": q.windows.numpy(),
+        "ranks": q.ranks.numpy(),
+        "entropy": q.entropy.numpy(),
+        "probs": q.target_prob.numpy(),
+        "values": maps.values.numpy(),
+        "active": np.ones(q.ranks.shape, dtype=bool),
+    }
+
+
+def _gather(parts: dict[str, np.ndarray], dist: Dist) -> dict[str, np.ndarray]:
+    if not dist.active:
+        return parts
+    everything: list[Any] = [None] * dist.world_size
+    torch_dist.all_gather_object(everything, parts)
+    merged = {k: np.concatenate([p[k] for p in everything]) for k in parts}
+    order = np.argsort(merged["image_ids"], kind="stable")
+    return {k: v[order] for k, v in merged.items()}
+
+
+def detect(
+    localizer: Localizer,
+    stack: ImageStack,
+    config: DetectConfig | None = None,
+    out: str | Path | None = None,
+    *,
+    indices: np.ndarray | None = None,
+    dist: Dist | None = None,
+    progress: bool = True,
+) -> Detection:
+    """Change maps for a live session's images (see the module docstring).
+
+    Args:
+        localizer: either localizer, trained on the map session.
+        stack: the live session's image stack (its places must be the localizer's).
+        config: detector and live-image selection.
+        out: folder to write the detection to (rank 0 only), or None.
+        indices: live stack indices (default: :func:`live_indices`).
+    """
+    from tqdm.auto import tqdm
+
+    config = config or DetectConfig()
+    dist = dist or Dist()
+    ids = live_indices(stack, config.live) if indices is None else np.asarray(indices)
+    if len(ids) == 0:
+        raise ConfigError(f"{stack.path}: no live image lies in a place class")
+    targets = stack.places[ids]
+    if (targets < 0).any():
+        raise ConfigError("every live image needs a ground-truth place (place id >= 0)")
+    images_all = torch.from_numpy(stack.float_images(ids))
+    accuracy = localize(localizer, images_all, targets)
+
+    if config.method == "wfm":
+        mine = np.arange(len(ids))[dist.rank :: dist.world_size]
+        step = config.live.batch_images
+        parts = []
+        for s in tqdm(range(0, len(mine), step), desc="wfm", disable=not progress):
+            sel = mine[s : s + step]
+            parts.append(detect_wfm(localizer, images_all[sel], targets[sel], config.wfm, ids[sel]))
+        local = (
+            _from_maps(ChangeMaps.concat(parts))
+            if parts
+            else {k: np.zeros((0,)) for k in Detection.ARRAYS}
+        )
+        arrays = _gather(local, dist)
+        mode = config.wfm.mode
+    else:
+        if dist.active and not dist.is_main:
+            torch_dist.barrier()
+            return Detection(**{k: np.zeros(0) for k in Detection.ARRAYS}, mode="keep", meta={})
+        result = run_dsl(localizer, images_all, targets, config.dsl)
+        q = result.queries
+        arrays = {
+            "maps": result.maps.numpy(),
+            "image_ids": ids,
+            "windows": q.windows.numpy(),
+            "ranks": q.ranks.numpy(),
+            "entropy": q.entropy.numpy(),
+            "probs": q.target_prob.numpy(),
+            "values": query_values(q, config.dsl.fusion)[0].numpy(),
+            "active": result.active.numpy(),
+        }
+        mode = "keep"
+        accuracy["queries"] = float(result.n_queries)
+    meta = {
+        "config": to_dict(config),
+        "live_session": stack.session,
+        "live_stack": str(stack.path),
+        "localizer": type(localizer).__name__,
+        "localizer_accuracy": accuracy,
+        "images": len(ids),
+    }
+    detection = Detection(**arrays, mode=mode, meta=meta)
+    if out is not None and dist.is_main:
+        detection.save(out)
+    if dist.active and config.method == "dsl":
+        torch_dist.barrier()
+    log.info(
+        "%s: %d live images, localizer top-1 %.3f (unmasked)",
+        config.method,
+        len(ids),
+        accuracy["top1"],
+    )
+    return detection
