@@ -146,10 +146,6 @@ class ScanContextConfig:
         return _TWO_PI / self.sectors
 
 
-#: Points are visited in this many interleaved streams (see :func:`_interleaved_xyz`).
-_STREAMS = 64
-
-
 def _sector_exact(x: list[float], y: list[float], sectors: int, ceil: bool) -> list[int]:
     """Sectors (1-based for ``ceil``, 0-based for ``floor``) of a few points by the float64
     definition with libm's ``atan2`` (``math.atan2``), so they are the same on every CPU."""
@@ -157,28 +153,6 @@ def _sector_exact(x: list[float], y: list[float], sectors: int, ceil: bool) -> l
     for theta in map(math.atan2, y, x):
         t = (theta + _TWO_PI if theta < 0 else theta) / _TWO_PI * sectors
         out.append(min(max(math.ceil(t), 1), sectors) if ceil else min(math.floor(t), sectors - 1))
-    return out
-
-
-def _interleaved_xyz(cloud: np.ndarray) -> np.ndarray:
-    """float32 ``[3, N]``: rows -x, -y, z of the cloud, points in an interleaved order.
-
-    Why: a scan is ordered by laser and azimuth, so neighbouring points share a bin and
-    ``np.maximum.at`` stalls on each read-modify-write of the same cell; visiting the points
-    as :data:`_STREAMS` interleaved streams measured 25% faster for the whole scatter. The order
-    does not change a maximum. x and y are negated for :func:`_sectors`.
-    """
-    n = len(cloud)
-    m = n // _STREAMS
-    head = m * _STREAMS
-    out = np.empty((3, n), dtype=np.float32)
-    if head:
-        src = cloud[:head].reshape(_STREAMS, m, cloud.shape[1]).transpose(2, 1, 0)  # [C, m, S]
-        dst = out[:, :head].reshape(3, m, _STREAMS)
-        np.negative(src[:2], out=dst[:2])
-        np.copyto(dst[2], src[2])
-    np.negative(cloud[head:, :2].T, out=out[:2, head:])
-    np.copyto(out[2, head:], cloud[head:, 2])
     return out
 
 
@@ -235,9 +209,9 @@ def scan_context(points: ArrayLike, config: ScanContextConfig | None = None) -> 
     rings, sectors = config.rings, config.sectors
     n_bins = rings * sectors
 
-    # Four float32 [N] buffers in all (xyz counts three): fresh memory costs page faults.
-    xyz = _interleaved_xyz(cloud)
-    neg_xy = xyz[:2]
+    # Four float32 [N] buffers in all (neg_xy counts two): fresh memory costs page faults.
+    neg_xy = np.empty((2, len(cloud)), dtype=np.float32)
+    np.negative(cloud[:, :2].T, out=neg_xy)  # contiguous rows -x, -y for SIMD ufuncs
     t_r = neg_xy[0] * neg_xy[0]
     work = np.multiply(neg_xy[1], neg_xy[1])
     t_r += work
@@ -271,7 +245,7 @@ def scan_context(points: ArrayLike, config: ScanContextConfig | None = None) -> 
 
     top = np.full(n_bins + 1, -np.inf, dtype=np.float32)
     with np.errstate(invalid="ignore"):  # a NaN height propagates; it is reported below
-        scatter_max(top, index, xyz[2])
+        scatter_max(top, index, cloud[:, 2])
     top = top[:n_bins]
     if config.min_points_per_bin > 1:
         empty = np.bincount(index, minlength=n_bins + 1)[:n_bins] < config.min_points_per_bin
