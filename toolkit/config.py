@@ -199,6 +199,8 @@ def from_args(cls: type[T], args: argparse.Namespace, *, prefix: str = "", base:
         tp, _ = _strip_optional(hints[f.name])
         if _is_dataclass_type(tp):
             sub_base = values.get(f.name)
+            if sub_base is None and f.default_factory is not dataclasses.MISSING:
+                sub_base = f.default_factory()  # the owner's default, not the nested class's
             values[f.name] = from_args(tp, args, prefix=f"{prefix}{f.name}_", base=sub_base)
             continue
         dest = (prefix + f.name).replace("-", "_")

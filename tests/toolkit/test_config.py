@@ -81,6 +81,17 @@ class TestArguments:
         with pytest.raises(SystemExit):
             parser.parse_args(["--mode", "blur"])
 
+    def test_nested_defaults_come_from_the_owner(self) -> None:
+        # Regression: Owner's default_factory Inner(5.0) was replaced by Inner()'s 40.0.
+        @dataclass(frozen=True)
+        class Owner:
+            inner: Inner = field(default_factory=lambda: Inner(5.0))
+
+        parser = argparse.ArgumentParser()
+        add_arguments(parser, Owner)
+        assert from_args(Owner, parser.parse_args([])).inner.cell_m == 5.0
+        assert from_args(Owner, parser.parse_args(["--inner-cell-m", "7"])).inner.cell_m == 7.0
+
     def test_base_is_kept_for_unset_flags(self) -> None:
         parser = argparse.ArgumentParser()
         add_arguments(parser, Outer)
