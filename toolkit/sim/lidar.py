@@ -41,7 +41,7 @@ class Pedestrians:
 
 @dataclass(frozen=True)
 class Hits:
-    """Returns of one scan, in ray order: ``ray [K]`` index into the pattern, ``range_m [K]``,
+    """Returns of one scan, in ray order: ``ray [K]`` index into the pattern, float32 ``range_m [K]``,
     object ``labels`` int64 ``[K]``, ``cos_incidence [K]`` (|cos| between ray and surface)."""
 
     ray: np.ndarray
@@ -62,6 +62,9 @@ class Hdl32e:
             [np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), -np.sin(e)], axis=-1
         ).reshape(-1, 3)
         self._directions32 = self.directions.astype(np.float32)
+        T = sensor_from_velodyne()
+        self._rot32 = T[:3, :3].astype(np.float32)
+        self._trans32 = T[:3, 3].astype(np.float32)
         self.laser = np.tile(np.arange(cfg.beams, dtype=np.uint8), len(azim))
         self.T_sensor_velodyne = sensor_from_velodyne()
         self.beams = cfg.beams
@@ -109,10 +112,9 @@ class Hdl32e:
         return T_world_velo[:3, 3], self._directions32[rays] @ rot.T
 
     def points_sensor(self, hits: Hits) -> np.ndarray:
-        """``[K, 3]`` float64 return positions in the z-up sensor frame."""
-        p_velo = self.directions[hits.ray] * hits.range_m[:, None]
-        T = self.T_sensor_velodyne
-        return p_velo @ T[:3, :3].T + T[:3, 3]
+        """``[K, 3]`` float32 return positions in the z-up sensor frame."""
+        p_velo = self._directions32[hits.ray] * hits.range_m[:, None]
+        return p_velo @ self._rot32.T + self._trans32
 
 
 def cast(
@@ -151,24 +153,26 @@ def cast(
     packed[:, 3:] = dirs
     out = scene.cast_rays(o3d.core.Tensor.from_numpy(packed), nthreads=threads)  # type: ignore[attr-defined]
     t = out["t_hit"].numpy()
-    hit = np.flatnonzero(t <= lidar.max_range_m + 1.0)  # inf (no hit) fails too
-    labels = np.full(len(rays), -1, dtype=np.int64)
-    labels[hit] = triangle_owner[out["primitive_ids"].numpy()[hit]]
-    cos_inc = np.zeros(len(rays), dtype=np.float32)
-    normals = out["primitive_normals"].numpy()[hit]
-    cos_inc[hit] = np.abs(np.einsum("ij,ij->i", normals, dirs[hit]))
+    peds: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     if pedestrians is not None and len(pedestrians):
         t = t.copy()
-        _intersect_pedestrians(
-            lidar, T_world_sensor, rays, origin, dirs, pedestrians, t, labels, cos_inc
-        )
-        hit = np.flatnonzero(t <= lidar.max_range_m + 1.0)
-    r = t[hit].astype(np.float64)
+        peds = _intersect_pedestrians(lidar, T_world_sensor, rays, origin, dirs, pedestrians, t)
     if rng is not None and lidar.range_noise_m > 0:
-        r += lidar.range_noise_m * rng.standard_normal(len(r), dtype=np.float32)
-    ok = (r >= lidar.min_range_m) & (r <= lidar.max_range_m)
-    keep = hit[ok]
-    return Hits(rays[keep], r[ok], labels[keep], cos_inc[keep])
+        t = t + np.float32(lidar.range_noise_m) * rng.standard_normal(len(t), dtype=np.float32)
+    keep = np.flatnonzero((t >= lidar.min_range_m) & (t <= lidar.max_range_m))  # inf: no hit
+    # A ray that only hit a pedestrian has an invalid primitive id: clip, then overwrite.
+    prim = out["primitive_ids"].numpy()[keep]
+    labels = np.take(triangle_owner, prim, mode="clip")
+    normals = out["primitive_normals"].numpy()[keep]
+    cos_inc = np.abs(np.einsum("ij,ij->i", normals, dirs[keep]))
+    if peds is not None:
+        where, ids, cos = peds
+        pos = np.searchsorted(keep, where)
+        ok = pos < len(keep)
+        ok[ok] = keep[pos[ok]] == where[ok]
+        labels[pos[ok]] = ids[ok]
+        cos_inc[pos[ok]] = cos[ok]
+    return Hits(rays[keep], t[keep], labels, cos_inc)
 
 
 def _intersect_pedestrians(
@@ -179,15 +183,18 @@ def _intersect_pedestrians(
     dirs: np.ndarray,
     peds: Pedestrians,
     t: np.ndarray,
-    labels: np.ndarray,
-    cos_inc: np.ndarray,
-) -> None:
-    """Closer side hits on vertical cylinders overwrite ``t``, ``labels``, ``cos_inc`` in place.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Side hits on vertical cylinders closer than ``t``: ``t`` is lowered in place.
 
     Only the side can be hit: the sensor (~1.46 m) is below a pedestrian's top and above the
     ground, so no ray reaches a cap from outside the cylinder first.
+
+    Returns:
+        sorted positions (into ``rays``) of the rays that hit a pedestrian, its id and the
+        |cos| of the incidence angle, one entry per ray (the nearest pedestrian wins).
     """
     yaw = np.arctan2(T_world_sensor[1, 0], T_world_sensor[0, 0])
+    found: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     for k in range(len(peds)):
         rel = peds.xy[k] - origin[:2]
         dist = float(np.hypot(*rel))
@@ -198,7 +205,7 @@ def _intersect_pedestrians(
         sel = lidar.rays_near(rays, float(np.arctan2(rel[1], rel[0]) - yaw), half)
         if not len(sel):
             continue
-        d = dirs[sel]
+        d = dirs[sel].astype(np.float64)
         ox, oy = -rel[0], -rel[1]  # ray origin relative to the cylinder axis
         qa = d[:, 0] ** 2 + d[:, 1] ** 2
         qb = 2 * (ox * d[:, 0] + oy * d[:, 1])
@@ -211,7 +218,14 @@ def _intersect_pedestrians(
         ok &= (th > 0) & (z >= 0.0) & (z <= peds.height[k]) & (th < t[sel])
         idx = sel[ok]
         t[idx] = th[ok]
-        labels[idx] = peds.ids[k]
         hx = ox + th[ok] * d[ok, 0]
         hy = oy + th[ok] * d[ok, 1]
-        cos_inc[idx] = np.abs(hx * d[ok, 0] + hy * d[ok, 1]) / r
+        cos = np.abs(hx * d[ok, 0] + hy * d[ok, 1]) / r
+        found.append((idx, np.full(len(idx), peds.ids[k], dtype=np.int64), cos))
+    if not found:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32)
+    where, ids, cos = (np.concatenate(parts) for parts in zip(*found))
+    # A later hit on the same ray passed ``th < t``, so it is nearer: keep the last entry.
+    _, first_from_end = np.unique(where[::-1], return_index=True)
+    last = len(where) - 1 - first_from_end
+    return where[last], ids[last], cos[last].astype(np.float32)

@@ -43,7 +43,7 @@ log = logging.getLogger(__name__)
 COMPLETE = "complete.json"
 #: Bumped whenever the same (size, seed, config) would produce different files, so that a
 #: world written by an older simulator is not mistaken for a complete one.
-SIM_VERSION = 1
+SIM_VERSION = 2
 #: Scans per work item (progress granularity; results never depend on it).
 CHUNK = 48
 
@@ -132,6 +132,7 @@ def scan_chunk(
     """
     trip = world.traversals[season][traversal]
     T_velo_sensor = invert(sensor_from_velodyne())
+    rot, trans = T_velo_sensor[:3, :3].astype(np.float32), T_velo_sensor[:3, 3].astype(np.float32)
     changed_lut = world.present(season) ^ world.present(MAP_SEASON)
     lo, hi = BAND_M
     stats = np.zeros((stop - start, 7), dtype=np.int64)
@@ -140,7 +141,7 @@ def scan_chunk(
     hit_changed = np.zeros(side * side, dtype=bool)
     for row, index in enumerate(range(start, stop)):
         points, labels, laser = world.simulate_scan(season, traversal, index)
-        xyz_velo = points[:, :3].astype(np.float64) @ T_velo_sensor[:3, :3].T + T_velo_sensor[:3, 3]
+        xyz_velo = points[:, :3] @ rot.T + trans
         path = out / season / "velodyne_sync" / f"{int(trip.stamps[index])}.bin"
         write_velodyne_sync(path, xyz_velo, points[:, 3], laser)
         write_bytes(object_ids_path(path), labels.astype("<u4").tobytes())

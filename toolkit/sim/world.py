@@ -124,7 +124,8 @@ class World:
         base = np.array([KINDS[k][0] for k in KIND_NAMES], dtype=np.float64)[self.kinds]
         # A fixed per-object +-15% variation (paint, material), derived from the id alone.
         frac = (np.arange(self.n_objects) * 0.6180339887) % 1.0
-        return np.append(base * (0.85 + 0.3 * frac), float(KINDS["pedestrian"][0]))
+        refl = np.append(base * (0.85 + 0.3 * frac), float(KINDS["pedestrian"][0]))
+        return refl.astype(np.float32)
 
     def _road_raster(self) -> tuple[np.ndarray, np.ndarray]:
         lo = self.bounds()[0] - GROUND_MARGIN_M
@@ -216,11 +217,14 @@ class World:
         xy = xyz_sensor[ground] @ T[:2, :3].T + T[:2, 3]
         ij = ((xy - lo) / ROAD_RASTER_M).astype(np.int64)
         np.clip(ij, 0, np.array(raster.shape) - 1, out=ij)
-        refl[ground[raster[ij[:, 0], ij[:, 1]]]] = ROAD_REFLECTIVITY
+        on_road = raster.ravel()[ij[:, 0] * raster.shape[1] + ij[:, 1]]
+        refl[ground[on_road]] = ROAD_REFLECTIVITY
         value = refl * (0.4 + 0.6 * hits.cos_incidence)
         if rng is not None:
             value += 2.0 * rng.standard_normal(len(value), dtype=np.float32)
-        return np.clip(np.rint(value), 0, 255).astype(np.uint8)
+        np.rint(value, out=value)
+        np.clip(value, 0, 255, out=value)
+        return value.astype(np.uint8)
 
     def raycast(
         self,
