@@ -196,6 +196,10 @@ def _scan_all(world: World, out: Path, progress: bool, workers: int) -> dict[str
                 results[task] = scan_chunk(world, out, *task)
                 bar.update(task[3] - task[2])
     else:
+        # Importing open3d starts no thread (only its parallel calls do), so the children can
+        # inherit the loaded module instead of each importing it again (~2 s).
+        import open3d  # noqa: F401
+
         _WORKER.update(world=world, out=out)
         try:
             ctx = multiprocessing.get_context("fork")
@@ -212,12 +216,46 @@ def _scan_all(world: World, out: Path, progress: bool, workers: int) -> dict[str
 
 
 def _auto_workers(world: World) -> int:
+    """2 forked workers for a world of a few hundred scans, when two cores are free.
+
+    Forked workers start in milliseconds but each builds its own scenes; on a machine whose
+    cores are busy (load average, this process included) a second one only competes.
+    """
     scans = sum(len(t.stamps) for trips in world.traversals.values() for t in trips)
-    # Forked workers start in milliseconds, but each builds its scenes (BVHs) once.
-    return max(1, min(2, os.cpu_count() or 1)) if scans >= 200 and can_fork() else 1
+    cpus = os.cpu_count() or 1
+    if scans < 200 or cpus < 2 or not can_fork():
+        return 1
+    busy = max(os.getloadavg()[0] - 1.0, 0.0)  # Unix, like fork
+    return 2 if cpus - busy >= 1.5 else 1
 
 
-# --------------------------------------------------------------------------- summary
+def _completed(out: Path, run: dict[str, Any]) -> dict[str, Any] | None:
+    """The stored summary fields when ``out`` holds the complete world ``run``, else None.
+
+    Raises:
+        ConfigError: ``out`` holds a complete world of another configuration.
+    """
+    marker = sim_dir(out) / COMPLETE
+    if not marker.exists():
+        return None
+    done = read_json(marker)
+    if done.get("run") == run:
+        try:
+            SimSummary(**{**done["summary"], "out": out})
+        except (KeyError, TypeError):
+            log.warning("%s: unreadable completion marker; simulating again", marker)
+            return None
+        log.info("%s already holds this world; nothing to do", out)
+        return {**done["summary"], "out": out, "skipped": True}
+    if {**done.get("run", {}), "version": SIM_VERSION} == run:
+        log.warning("%s was written by another simulator version; simulating it again", out)
+        return None
+    raise ConfigError(
+        f"{out}: already holds a simulated world of another configuration "
+        f"({sim_dir(out) / 'config.json'}); pass overwrite=True (--overwrite) to replace it"
+    )
+
+
 def simulate(
     out: Path | str,
     size: str = "small",
@@ -240,7 +278,7 @@ def simulate(
         progress: show a tqdm bar over the scans.
         overwrite: rewrite even when ``out`` holds a complete world (of any configuration).
         workers: processes for the scans (default: 2 where they can be forked, see
-            :func:`can_fork`, else 1); outputs never depend on it.
+            :func:`can_fork`, and two cores are idle, else 1); outputs never depend on it.
         render: write ``sim/world.png``.
     Raises:
         ConfigError: ``out`` holds a complete world of another configuration (pass
@@ -250,20 +288,10 @@ def simulate(
     out = Path(out)
     cfg = config if config is not None else sim_config(size)
     run = run_key(size, seed, cfg)
-    marker = sim_dir(out) / COMPLETE
-    if marker.exists() and not overwrite:
-        done = read_json(marker).get("run", {})
-        if done == run:
-            log.info("%s already holds this world; nothing to do", out)
-            data = {**read_json(marker)["summary"], "out": out, "skipped": True}
-            data["wall_time_s"] = time.perf_counter() - started
-            return SimSummary(**data)
-        if {**done, "version": SIM_VERSION} != run:
-            raise ConfigError(
-                f"{out}: already holds a simulated world of another configuration "
-                f"({sim_dir(out) / 'config.json'}); pass overwrite=True (--overwrite) to replace it"
-            )
-        log.warning("%s was written by another simulator version; simulating it again", out)
+    if not overwrite:
+        done = _completed(out, run)
+        if done is not None:
+            return SimSummary(**{**done, "wall_time_s": time.perf_counter() - started})
     _clear(out)
     log.info("simulating the %s world, seed %d, into %s: %s", size, seed, out, run["config"])
     world = World(cfg, seed)
@@ -278,7 +306,7 @@ def simulate(
     record = summary.to_dict()
     for key in ("out", "wall_time_s", "skipped"):
         record.pop(key)
-    write_json(marker, {"run": run, "digest": world.digest(), "summary": record})
+    write_json(sim_dir(out) / COMPLETE, {"run": run, "digest": world.digest(), "summary": record})
     summary = SimSummary(**{**record, "out": out, "wall_time_s": time.perf_counter() - started})
     log.info(
         "wrote %d scans (%d places) in %.1f s",
