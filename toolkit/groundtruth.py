@@ -15,11 +15,14 @@ resolution resamples onto it cell for cell (:mod:`toolkit.metrics`). Heights are
 
 Labels (:func:`changed_cells`). Seeds 000/001 literally: an occupied cell is changed when
 ``|live - map| > TH``. That is ``tolerance_cells=0, visibility=False``. On the synthetic world
-the literal rule agrees poorly with the exact truth (F1 0.19 against a chance level of 0.16 on
-14 tiny-world scans): two sparse scans from different poses put the same surface in different
-cells, and a local map sees what the live scan cannot. So by default a live cell is changed
-only when no map cell within ``tolerance_cells`` has a height within TH (and symmetrically), and
-only where the other side could have seen it (:func:`seen_cells`): F1 0.6 on the same scans.
+the literal rule barely beats chance against the exact truth (tiny world, seed 0, 14 spring
+scans: F1 0.26 vs 0.23 for random flags; 0.19 vs 0.16 with 3 map scans accumulated): two
+sparse scans from different poses put one surface in different cells, and a map scan sees what
+the live scan cannot. So by default a live cell is changed only when no map cell within
+``tolerance_cells`` has a height within TH (and symmetrically), and only where the other side
+could have seen it (:func:`seen_cells`): F1 0.61 vs 0.15 on the same scans, one map scan.
+A region's label (ratio of changed to occupied cells above CR: seed 001's CR, seed 000's Th)
+is drawn where the regions are known: :func:`toolkit.metrics.region_ratios`.
 
 Exact (:func:`truth_exact`): a cell is changed when a live point of an object that differs
 between the seasons lands there in the band (pedestrians always differ), or a point of such an
@@ -62,9 +65,6 @@ class GroundTruthConfig:
     th_percent: float = param(
         20.0, "a cell is changed when |live - map| MNTH exceeds this % of 1 (seed 001 TH)"
     )
-    cr_percent: float = param(
-        30.0, "a region is changed when changed / occupied cells exceeds this % (seed 001 CR)"
-    )
     tolerance_cells: int = param(
         2, "a height matched within this many cells is no change (0: seeds' cell-wise rule)"
     )
@@ -80,11 +80,10 @@ class GroundTruthConfig:
     def __post_init__(self) -> None:
         if not self.cell_m > 0:
             raise ConfigError(f"GroundTruthConfig.cell_m must be > 0, got {self.cell_m}")
-        for name in ("th_percent", "cr_percent"):
-            if not 0.0 <= getattr(self, name) <= 100.0:
-                raise ConfigError(
-                    f"GroundTruthConfig.{name} must be in [0, 100], got {getattr(self, name)}"
-                )
+        if not 0.0 <= self.th_percent <= 100.0:
+            raise ConfigError(
+                f"GroundTruthConfig.th_percent must be in [0, 100], got {self.th_percent}"
+            )
         if self.tolerance_cells < 0 or not 0 < self.azimuth_bin_deg <= 90:
             raise ConfigError(
                 "GroundTruthConfig needs tolerance_cells >= 0, azimuth_bin_deg in (0, 90]"
