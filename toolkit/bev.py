@@ -197,8 +197,10 @@ def _float32_threshold(bound: float, offset: float, lower: bool) -> np.float32:
     ``z + f32(offset) <= f32(bound)  <=>  z <= t`` (upper), for every float32 ``z``.
 
     ``z -> z + c`` rounded to float32 is non-decreasing, so each condition holds on a ray of
-    float32 values; we walk from the rounded guess to its end (an ulp or two). Testing the raw
-    z column against ``t`` then equals testing the height, without computing it for every point.
+    float32 values; its end is found by bisection over the float32 values in their order (a
+    walk ulp by ulp from the rounded guess takes ~2**30 steps when ``bound == offset``, where
+    the end sits among the denormals near 0). Testing the raw z column against ``t`` then equals
+    testing the height, without computing it for every point; cached, as it costs ~0.1 ms.
     """
     b, c = np.float32(bound), np.float32(offset)
 
@@ -206,9 +208,7 @@ def _float32_threshold(bound: float, offset: float, lower: bool) -> np.float32:
         h = t + c
         return bool(h >= b) if lower else bool(h <= b)
 
-    # Binary search over the float32 values in their natural order (as ordered integers):
-    # walking ulp by ulp from the guess is fine far from 0, but when bound == offset the
-    # boundary sits near 0, where float32 steps are denormals and a walk takes ~2^30 steps.
+    # float32 values <-> integers in the same order (+0.0 and -0.0 share key 0).
     def key(t: np.float32) -> int:
         i = int(np.float32(t).view(np.int32))
         return i if i >= 0 else -(i & 0x7FFFFFFF)

@@ -11,7 +11,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from toolkit.bev import PRESETS, BEVConfig, cell_centers, cell_indices, mnth_image, preset
+from toolkit.bev import (
+    PRESETS,
+    BEVConfig,
+    _float32_threshold,
+    cell_centers,
+    cell_indices,
+    mnth_image,
+    preset,
+)
 from toolkit.config import from_dict, to_dict
 from toolkit.errors import ConfigError
 
@@ -330,8 +338,6 @@ def test_nan_x_of_a_kept_point_raises() -> None:
 def test_height_offset_equal_to_z_min_is_fast_and_exact() -> None:
     """Regression: with height_offset_m == z_min_m the float32 threshold sits at 0, where
     an ulp-by-ulp walk never ended (preprocessing the simulated world hung)."""
-    from toolkit.bev import BEVConfig, mnth_image
-
     config = BEVConfig(size=8, resolution_m=1.0, height_offset_m=0.5)
     # Heights z + 0.5: -1e-9 -> just below 0.5 (dropped? no: 0.5 - 1e-9 rounds to 0.5 in
     # float32, so it is kept at value 0); 0.25 -> 0.75 kept at 0.25; -0.1 -> 0.4 dropped.
@@ -339,3 +345,23 @@ def test_height_offset_equal_to_z_min_is_fast_and_exact() -> None:
     img = mnth_image(pts, config)
     assert img[3, 3] == 0.0 and img[2, 3] == np.float32(0.25) and img[1, 3] == 0.0
     assert np.count_nonzero(img) == 1
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.one_of(st.floats(-50, 50), st.sampled_from([0.0, 0.5, 1.5, -1.73, 1e-30, 1e4])),
+    st.one_of(st.floats(-50, 50), st.sampled_from([0.0, 0.5, 1.5, 1.73, -1e-30, -1e4])),
+    st.booleans(),
+)
+def test_float32_window_threshold_is_the_exact_end_of_the_window(
+    bound: float, offset: float, lower: bool
+) -> None:
+    # The threshold t satisfies the height test and its next float32 outwards does not, so
+    # "z >= t" (lower) / "z <= t" (upper) is exactly "z + f32(offset) >= / <= f32(bound)".
+    b, c = f32(bound), f32(offset)
+    t = _float32_threshold(bound, offset, lower)
+    out = np.nextafter(t, f32(-np.inf) if lower else f32(np.inf))
+    if lower:
+        assert t + c >= b and not out + c >= b
+    else:
+        assert t + c <= b and not out + c <= b
