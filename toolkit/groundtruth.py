@@ -65,6 +65,11 @@ class GroundTruthConfig:
     th_percent: float = param(
         20.0, "a cell is changed when |live - map| MNTH exceeds this % of 1 (seed 001 TH)"
     )
+    cr_percent: float = param(
+        30.0,
+        "a region is changed when changed / occupied cells exceeds this % (seed 001 CR; "
+        "read by the scorers: toolkit.metrics.region_level)",
+    )
     tolerance_cells: int = param(
         2, "a height matched within this many cells is no change (0: seeds' cell-wise rule)"
     )
@@ -80,10 +85,11 @@ class GroundTruthConfig:
     def __post_init__(self) -> None:
         if not self.cell_m > 0:
             raise ConfigError(f"GroundTruthConfig.cell_m must be > 0, got {self.cell_m}")
-        if not 0.0 <= self.th_percent <= 100.0:
-            raise ConfigError(
-                f"GroundTruthConfig.th_percent must be in [0, 100], got {self.th_percent}"
-            )
+        for name in ("th_percent", "cr_percent"):
+            if not 0.0 <= getattr(self, name) <= 100.0:
+                raise ConfigError(
+                    f"GroundTruthConfig.{name} must be in [0, 100], got {getattr(self, name)}"
+                )
         if self.tolerance_cells < 0 or not 0 < self.azimuth_bin_deg <= 90:
             raise ConfigError(
                 "GroundTruthConfig needs tolerance_cells >= 0, azimuth_bin_deg in (0, 90]"
