@@ -44,8 +44,9 @@ Why the vectorised code computes the angle in float32: a float64 ``arctan2`` ove
 costs as much as the rest together. The float32 one is accurate to a few ulps, so it gives the
 float64 sector for every point except those within a hair of a sector edge
 (:data:`_EDGE_MARGIN_PER_SECTOR` times ``sectors``, about 55 of a 127k-point KITTI scan); those
-few are recomputed with ``math.atan2``. That also makes the result independent of numpy's SIMD dispatch: numpy's
-float64 ``arctan2`` (SVML on AVX-512) differs from libm in the last bit for ~7% of inputs.
+few are recomputed in float64, and those within 1e-9 of an edge with ``math.atan2``. That makes
+the result independent of numpy's SIMD dispatch too: numpy's float64 ``arctan2`` (SVML on
+AVX-512) differs from libm in the last bit for ~7% of inputs.
 """
 
 from __future__ import annotations
@@ -181,10 +182,28 @@ def _sectors(neg_xy: np.ndarray, config: ScanContextConfig, work: np.ndarray) ->
     limit = (np.float32(1) - 2 * margin).view(np.uint32)
     near_edge = np.flatnonzero(t.view(np.uint32) > limit)
     if len(near_edge):
-        x = (-neg_xy[0, near_edge]).tolist()
-        y = (-neg_xy[1, near_edge]).tolist()
-        sector[near_edge] = _sector_exact(x, y, sectors, ceil)
+        sector[near_edge] = _sectors_near_edges(neg_xy[:, near_edge], sectors, ceil)
     return sector
+
+
+def _sectors_near_edges(neg_xy: np.ndarray, sectors: int, ceil: bool) -> np.ndarray:
+    """float32 sectors of the points ``[2, K]`` (rows -x, -y) near an edge, by the float64
+    definition: numpy's float64 ``arctan2`` first (vectorised: a synthetic cloud can put many
+    points on edges), ``math.atan2`` for the points whose sector coordinate is within 1e-9 of
+    an integer, where numpy's last-bit differences from libm could matter."""
+    x = -neg_xy[0].astype(np.float64)
+    y = -neg_xy[1].astype(np.float64)
+    theta = np.arctan2(y, x)
+    theta[theta < 0] += _TWO_PI
+    t = theta / _TWO_PI * sectors
+    if ceil:
+        sector = np.clip(np.ceil(t), 1, sectors)
+    else:
+        sector = np.minimum(np.floor(t), sectors - 1)
+    tight = np.flatnonzero(np.abs(t - np.rint(t)) < 1e-9)
+    if len(tight):
+        sector[tight] = _sector_exact(x[tight].tolist(), y[tight].tolist(), sectors, ceil)
+    return sector.astype(np.float32)
 
 
 def scan_context(points: ArrayLike, config: ScanContextConfig | None = None) -> np.ndarray:

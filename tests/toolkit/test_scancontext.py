@@ -167,6 +167,16 @@ def test_matches_reference_on_ring_and_sector_edges(
     assert np.array_equal(scan_context(pts, config), reference_sc(pts, config))
 
 
+@pytest.mark.parametrize("sectors", [60, 8])
+def test_matches_reference_on_a_grid_with_many_points_on_edges(sectors: int) -> None:
+    # An integer grid puts whole lines of points on the 0/90/180/270 (and, for 8 sectors, the
+    # 45-degree) edges: the near-edge fallback handles thousands of points, not a few dozen.
+    grid = np.mgrid[-40:41, -40:41].reshape(2, -1).T
+    pts = np.column_stack([grid, (grid[:, 0] % 7) * 0.5]).astype(np.float32)
+    config = ScanContextConfig(sectors=sectors, max_range_m=50.0)
+    assert np.array_equal(scan_context(pts, config), reference_sc(pts, config))
+
+
 def test_float32_angle_error_is_far_inside_the_edge_margin(
     shared_path: Callable[[str], Path],
 ) -> None:
