@@ -72,7 +72,7 @@ def reference_distance(
     def direct(sc1: np.ndarray, sc2: np.ndarray) -> float:
         total, used = 0.0, 0
         for c in range(sectors):
-            n1, n2 = np.linalg.norm(sc1[:, c]), np.linalg.norm(sc2[:, c])
+            n1, n2 = float(np.linalg.norm(sc1[:, c])), float(np.linalg.norm(sc2[:, c]))
             if n1 == 0 or n2 == 0:
                 continue
             total += float(sc1[:, c] @ sc2[:, c]) / (n1 * n2)
