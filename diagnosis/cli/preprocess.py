@@ -35,6 +35,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
     )
     bev = result.bev
+    assert bev is not None  # preprocess always rasterises BEV images
     print(
         f"stacks in {result.out}  ({bev.size}x{bev.size} px at {bev.resolution_m} m, "
         f"height offset {bev.height_offset_m:.2f} m)"
