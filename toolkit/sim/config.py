@@ -125,9 +125,10 @@ class SimConfig:
         check(self.pedestrians_per_scan >= 0, "pedestrians_per_scan", "must be >= 0")
 
 
-#: Size presets. ``tiny``: tests (seconds, ~90 scans a traversal, >= 6 places); ``small``: the
-#: demo (~550 scans a traversal, >= 30 places of 40 m); ``full``: benchmarks (~100 places,
-#: the scale of seed 000's NCLT experiments).
+#: Size presets. ``tiny``: tests (~105 scans a traversal, 3 map traversals, 5-7 places, 1 deg
+#: azimuth); ``small``: the demo (~575 scans a traversal, 5 map traversals, ~40 cells of 40 m
+#: visited, 30-39 places with >= 20 map-season scans over seeds 0-9); ``full``: benchmarks
+#: (~1680 scans a traversal, ~105 places, the scale of seed 000's NCLT experiments).
 SIM_PRESETS: dict[str, dict[str, Any]] = {
     "tiny": {
         "grid_nodes": (5, 5),
