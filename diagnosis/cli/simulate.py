@@ -27,7 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--workers", type=int, default=None, help="processes for the scans (default: auto)"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    add_config_arguments(parser.add_argument_group("world options"), SimConfig)
+    group = parser.add_argument_group(
+        "world options", "override single fields of the --size preset (defaults shown: small)"
+    )
+    add_config_arguments(group, SimConfig)
 
 
 def run(args: argparse.Namespace) -> int:
