@@ -129,6 +129,7 @@ def detect(
     out: str | Path | None = None,
     *,
     indices: np.ndarray | None = None,
+    map_session: str = "",
     dist: Dist | None = None,
     progress: bool = True,
 ) -> Detection:
@@ -140,6 +141,7 @@ def detect(
         config: detector and live-image selection.
         out: folder to write the detection to (rank 0 only), or None.
         indices: live stack indices (default: :func:`live_indices`).
+        map_session: the session the localizer represents (recorded for scoring).
     """
     from tqdm.auto import tqdm
 
@@ -189,6 +191,7 @@ def detect(
     meta = {
         "config": to_dict(config),
         "live_session": stack.session,
+        "map_session": map_session,
         "live_stack": str(stack.path),
         "localizer": type(localizer).__name__,
         "localizer_accuracy": accuracy,

@@ -280,3 +280,26 @@ def _point_scores(
         "changed_points": pts.changed_points,
         "static_points": pts.static_points,
     }
+
+
+def render_scores(title: str, scores: dict[str, Any]) -> str:
+    """A few lines: every AP beside its positive rate (the random baseline's expected AP)."""
+    c, r = scores["cell"], scores["region"]
+    lines = [
+        title,
+        f"  localizer top-1 {scores.get('localizer_top1', float('nan')):.3f}"
+        f" on {scores['images']} live images",
+        f"  cell   mAP {c['map']:.3f}  mAP51 {c['map51']:.3f}  (positive rate "
+        f"{c['positive_rate']:.3f}; random mAP {scores['random']['map']:.3f})",
+        f"  region AP  {r['ap']:.3f}  AP51 {r['ap51']:.3f}  (positive rate "
+        f"{r['positive_rate']:.3f}, {r['windows']} windows)",
+    ]
+    if "oracle" in scores:
+        lines.append(f"  oracle cell mAP {scores['oracle']['map']:.3f} (height differencing)")
+    if scores.get("point"):
+        p = scores["point"]
+        lines.append(
+            f"  points: changed found {p['changed_found']:.3f}, static kept "
+            f"{p['static_kept']:.3f} (flagging {p['flagged_fraction']:.3f} of cells)"
+        )
+    return "\n".join(lines)

@@ -49,8 +49,13 @@ class ClassifierData:
     places: PlaceTable
 
     @classmethod
-    def from_stacks(cls, stacks: PreprocessResult, config: ClassifierConfig) -> ClassifierData:
-        stack = stacks.stacks[stacks.map_session]
+    def from_stacks(
+        cls, stacks: PreprocessResult, config: ClassifierConfig, session: str | None = None
+    ) -> ClassifierData:
+        name = session or stacks.map_session
+        if name not in stacks.stacks:
+            raise DatasetError(f"{stacks.out}: no stack for session {name!r}")
+        stack = stacks.stacks[name]
         valid = stack.places >= 0
         if not valid.any():
             raise DatasetError(f"{stack.path}: no map image lies in a place class")
@@ -155,11 +160,14 @@ def train_classifier(
     run_dir: str | Path,
     config: ClassifierConfig | None = None,
     *,
+    session: str | None = None,
     resume: bool = False,
     progress: bool = True,
 ) -> FitResult:
     """Train the place classifier on ``stacks`` (a preprocess output) into ``run_dir``.
 
+    ``session`` trains on another session than the stacks' map session (a map update:
+    start from a trained model with ``config.weights``); the place list stays the stacks'.
     Returns the fit result; ``run_dir/best.safetensors`` is the localizer
     (:meth:`diagnosis.classifier.ClassifierLocalizer.load`). Runs unchanged under ``torchrun``.
     """
@@ -168,7 +176,7 @@ def train_classifier(
         torch.set_num_threads(config.train.threads)
     set_seed(config.train.seed)
     stacks = stacks if isinstance(stacks, PreprocessResult) else open_stacks(stacks)
-    data = ClassifierData.from_stacks(stacks, config)
+    data = ClassifierData.from_stacks(stacks, config, session)
     dist = init_distributed(process_device(config.train))
     task = ClassifierTraining(config, data, dist)
     log.info(
@@ -184,7 +192,7 @@ def train_classifier(
         "config": to_dict(config),
         "input_shape": list(task.shape),
         "stacks": str(stacks.out),
-        "map_session": stacks.map_session,
+        "map_session": session or stacks.map_session,
         **data.places.to_header(),
     }
     return fit(

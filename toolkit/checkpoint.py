@@ -113,15 +113,21 @@ def load_checkpoint(
 
 
 def load_weights_file(path: str | Path) -> dict[str, torch.Tensor]:
-    """A state dict from a user's local weights file: ``.safetensors``, or a ``torch.save``
-    file read with ``weights_only=True`` (never unpickles arbitrary objects)."""
+    """A state dict from a local weights file: a mapdiag checkpoint (its model), a plain
+    ``.safetensors`` state dict, or a ``torch.save`` file read with ``weights_only=True``
+    (never unpickles arbitrary objects)."""
     path = Path(path)
     if not path.exists():
         raise CheckpointError(f"{path}: weights file not found")
     if path.suffix == ".safetensors":
         from safetensors.torch import load_file
 
-        return dict(load_file(str(path)))
+        try:
+            read_header(path)
+        except CheckpointError:
+            return dict(load_file(str(path)))
+        states, _ = load_checkpoint(path)  # a mapdiag checkpoint: its model's weights
+        return dict(states["model"])
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:

@@ -24,6 +24,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train-classifier": ("diagnosis.cli.train_classifier", "train the place classifier localizer"),
     "train-descriptor": ("diagnosis.cli.train_descriptor", "train the retrieval descriptor"),
     "index": ("diagnosis.cli.index", "build the retrieval database of a trained descriptor"),
+    "detect": ("diagnosis.cli.detect", "change maps of a live session (WFM or DSL)"),
+    "score": ("diagnosis.cli.score", "score change maps against ground truth"),
 }
 
 

@@ -1,0 +1,66 @@
+"""``mapdiag detect STACKS --live SESSION``: change maps of a live session with a localizer."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from diagnosis.detect import DetectConfig
+    from toolkit.config import add_arguments as add_config
+
+    parser.add_argument("stacks", type=Path, help="output folder of `mapdiag preprocess`")
+    parser.add_argument("--live", required=True, help="live session to diagnose")
+    parser.add_argument("--localizer", choices=["classifier", "retrieval"], default="classifier")
+    parser.add_argument("--checkpoint", type=Path, required=True, help="model checkpoint")
+    parser.add_argument("--index", type=Path, help="retrieval: the map's `mapdiag index` folder")
+    parser.add_argument("--out", type=Path, required=True, help="detection folder to write")
+    parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
+    parser.add_argument("--strategy", help="dsl: relevance-feedback strategy (see --help)")
+    parser.add_argument("--budget", type=float, help="dsl: fraction of RoI candidates queried")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_config(parser, DetectConfig)
+
+
+def run(args: argparse.Namespace) -> int:
+    from diagnosis.detect import DetectConfig, detect
+    from diagnosis.maps import load_localizer
+    from toolkit.config import from_args, replace
+    from toolkit.errors import ConfigError
+    from toolkit.preprocess import open_stacks
+    from toolkit.training import init_distributed, resolve_device
+
+    config = from_args(DetectConfig, args)
+    if args.strategy is not None or args.budget is not None:
+        dsl = config.dsl
+        dsl = replace(dsl, strategy=args.strategy) if args.strategy else dsl
+        dsl = replace(dsl, budget=args.budget) if args.budget is not None else dsl
+        config = replace(config, dsl=dsl, method="dsl")
+    stacks = open_stacks(args.stacks)
+    if args.live not in stacks.stacks:
+        raise ConfigError(f"no live session {args.live!r} in {args.stacks} ({list(stacks.stacks)})")
+    dist = init_distributed(resolve_device(args.device))
+    localizer, map_session = load_localizer(
+        args.localizer,
+        args.checkpoint,
+        index=args.index,
+        places_csv=args.stacks / "places.csv",
+        device=args.device,
+    )
+    detection = detect(
+        localizer,
+        stacks.stacks[args.live],
+        config,
+        args.out,
+        map_session=map_session,
+        dist=dist,
+        progress=not args.no_progress,
+    )
+    if dist.is_main:
+        acc = detection.meta["localizer_accuracy"]
+        print(
+            f"{config.method}: {len(detection.maps)} change maps of {args.live} (map "
+            f"{map_session or '?'}), {args.localizer} top-1 {acc['top1']:.3f} -> {args.out}"
+        )
+    return 0

@@ -1,0 +1,63 @@
+"""``mapdiag score DETECTION``: AP of change maps against ground truth, with baselines."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from diagnosis.scoring import ScoreConfig
+    from toolkit.config import add_arguments as add_config
+
+    parser.add_argument("detection", type=Path, help="folder written by `mapdiag detect`")
+    parser.add_argument("--stacks", type=Path, required=True, help="the preprocess folder")
+    parser.add_argument(
+        "--truth", choices=["exact", "data"], default="exact",
+        help="exact (simulator object ids) or data (registration + height differencing)",
+    )  # fmt: skip
+    parser.add_argument("--map-session", help="map session (default: the detection's)")
+    parser.add_argument("--out", type=Path, help="metrics JSON (default DETECTION/scores.json)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_config(parser, ScoreConfig)
+
+
+def run(args: argparse.Namespace) -> int:
+    from diagnosis.detect import Detection
+    from diagnosis.scoring import ScoreConfig, render_scores, score_detection, truths_for
+    from toolkit.config import from_args
+    from toolkit.errors import ConfigError
+    from toolkit.io import write_json
+    from toolkit.preprocess import open_stacks
+
+    config = from_args(ScoreConfig, args)
+    detection = Detection.load(args.detection)
+    stacks = open_stacks(args.stacks)
+    map_session = args.map_session or detection.meta.get("map_session")
+    if not map_session:
+        raise ConfigError("the detection records no map session: pass --map-session")
+    live = detection.meta["live_session"]
+    truths = truths_for(
+        stacks, map_session, live, detection.image_ids, args.truth, config.truth,
+        cache=args.detection, progress=not args.no_progress,
+    )  # fmt: skip
+    oracle = (
+        truths
+        if args.truth == "data"
+        else truths_for(
+            stacks,
+            map_session,
+            live,
+            detection.image_ids,
+            "data",
+            config.truth,
+            cache=args.detection,
+            progress=not args.no_progress,
+        )
+    )
+    scores = score_detection(detection, truths, stacks=stacks, oracle_truths=oracle, config=config)
+    out = args.out or args.detection / f"scores_{args.truth}.json"
+    write_json(out, scores)
+    print(render_scores(f"{map_session} -> {live} ({args.truth} truth)", scores))
+    print(f"scores written to {out}")
+    return 0
