@@ -9,6 +9,7 @@ place x map inconsistency table and the (place, map) pairs to re-survey.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,7 +59,7 @@ class MultiMapResult:
 
 
 def mutual_diagnosis(
-    localizers: dict[str, Localizer],
+    localizers: Mapping[str, Localizer],
     images: torch.Tensor,
     targets: np.ndarray,
     config: MultiMapConfig | None = None,

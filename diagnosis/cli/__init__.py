@@ -17,6 +17,7 @@ from collections.abc import Sequence
 
 #: subcommand -> (module, one-line help). CLI choices come from this dict.
 COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("diagnosis.cli.demo", "the synthetic world end to end, with a report"),
     "simulate": ("diagnosis.cli.simulate", "write the synthetic cross-season world (NCLT layout)"),
     "preprocess": ("diagnosis.cli.preprocess", "turn sessions into on-disk BEV image stacks"),
     "info": ("diagnosis.cli.info", "describe a dataset: sessions, scans, extent, places"),

@@ -1,0 +1,398 @@
+"""``mapdiag demo``: the whole pipeline on the synthetic world, from nothing to a report.
+
+The steps (each skips when its outputs are up to date, so a rerun resumes)::
+
+    simulate -> preprocess -> train classifier -> train descriptor -> index the map
+    -> evaluate localization -> per season pair: map localizers, WFM with both localizers,
+       exact + registration truth, scores, MS / TH sweeps, relevance-feedback strategies
+    -> classifier vs retrieval -> multi-map mutual diagnosis -> report.html + metrics.json
+
+``run_demo(out, config)`` is what the CLI and the notebooks call; :data:`DEMO_PRESETS` holds
+the full (small world) and ``quick`` (tiny world) settings.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+from typing import Any, Literal, TypeVar
+
+import numpy as np
+import torch
+
+from diagnosis.classifier import ClassifierConfig, ClassifierLocalizer
+from diagnosis.detect import DetectConfig, LiveConfig
+from diagnosis.dsl import DSLConfig
+from diagnosis.experiments import (
+    PairResult,
+    diagnose_pair,
+    ms_sweep,
+    pair_name,
+    strategy_curve,
+    th_sweep,
+)
+from diagnosis.fusion import FusionConfig
+from diagnosis.localization import LocalizeConfig, evaluate_localization
+from diagnosis.localizer import Localizer
+from diagnosis.maps import classifier_for_session, index_for_session
+from diagnosis.multimap import mutual_diagnosis
+from diagnosis.train_classifier import train_classifier
+from diagnosis.wfm import WFMConfig
+from retrieval.train import descriptor_config, train_descriptor
+from toolkit.config import from_dict, param, replace, to_dict
+from toolkit.io import read_json, write_json
+from toolkit.preprocess import PreprocessResult, preprocess
+from toolkit.training import TrainConfig
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
+
+NCLT_PAIRS = ("2012-01-22:2012-03-31", "2012-03-31:2012-08-04", "2012-08-04:2012-11-17")
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    size: str = param("small", "synthetic world size: tiny, small, full")
+    seed: int = param(0, "seed of the world and of every model")
+    device: Literal["auto", "cpu", "cuda"] = param("auto", "auto, cpu or cuda")
+    pairs: tuple[str, ...] = param(NCLT_PAIRS, "season pairs MAP:LIVE (seed 001's WI-SP, ...)")
+    classifier_epochs: int = param(10, "classifier training epochs (map season)")
+    descriptor_epochs: int = param(8, "descriptor training epochs (map season)")
+    finetune_epochs: int = param(3, "classifier epochs on another map season (map update)")
+    live_every: int = param(8, "diagnose every k-th live image in a place class")
+    sweep_every: int = param(16, "MS sweep: every k-th live image")
+    windows: int = param(32, "WFM windows per live image")
+    mask_side: int = param(50, "WFM window side MS [px] (seed 001's 100 at 256 px)")
+    ms_sweep: tuple[int, ...] = param(
+        (25, 50, 60, 75, 100, 110, 125), "MS sweep [px] (seed 001's 50..250 at 256 px)"
+    )
+    th_sweep: tuple[float, ...] = param((4.0, 8.0, 20.0, 40.0, 60.0), "TH sweep [%]")
+    budgets: tuple[float, ...] = param((0.05, 0.1, 0.2), "relevance-feedback budgets")
+    data_truth: bool = param(True, "also make registration-based ground truth")
+    multimap: bool = param(True, "run multi-map mutual diagnosis (one classifier per season)")
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+
+
+DEMO_PRESETS: dict[str, dict[str, Any]] = {
+    "full": {},
+    "quick": {
+        "size": "tiny",
+        "classifier_epochs": 6,
+        "descriptor_epochs": 3,
+        "finetune_epochs": 1,
+        "live_every": 3,
+        "sweep_every": 6,
+        "windows": 16,
+        "ms_sweep": (25, 50, 75),
+        "th_sweep": (8.0, 20.0, 40.0),
+        "budgets": (0.1, 0.3),
+        "multimap": False,
+    },
+}
+
+
+def demo_config(preset: str = "full", **overrides: Any) -> DemoConfig:
+    return from_dict(DemoConfig, {**to_dict(DemoConfig()), **DEMO_PRESETS[preset], **overrides})
+
+
+@dataclass
+class DemoResult:
+    out: Path
+    metrics: dict[str, Any]
+    report: Path
+    seconds: dict[str, float]
+
+
+class Stages:
+    """Runs named steps, logs and times them (the report shows the timings)."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+
+    def run(self, name: str, step: Callable[[], T]) -> T:
+        log.info("demo: %s", name)
+        t0 = time.perf_counter()
+        value = step()
+        self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
+        return value
+
+
+def _pairs(config: DemoConfig, sessions: list[str]) -> list[tuple[str, str]]:
+    out = []
+    for spec in config.pairs:
+        a, _, b = spec.partition(":")
+        if a in sessions and b in sessions:
+            out.append((a, b))
+    return out
+
+
+def run_demo(
+    out: str | Path, config: DemoConfig | None = None, progress: bool = True
+) -> DemoResult:
+    """The demo pipeline into ``out`` (see the module docstring)."""
+    from toolkit.sim import simulate
+
+    config = config or DemoConfig()
+    out = Path(out)
+    runs, data = out / "runs", out / "data"
+    stages = Stages()
+    write_json(out / "config.json", to_dict(config))
+    torch.manual_seed(config.seed)
+
+    sim = stages.run(
+        "simulate", lambda: simulate(data, config.size, config.seed, progress=progress)
+    )
+    stacks = stages.run("preprocess", lambda: preprocess(data, progress=progress))
+    train = TrainConfig(epochs=config.classifier_epochs, seed=config.seed, device=config.device)
+    clf_cfg = replace(ClassifierConfig(), train=train)
+    clf = stages.run(
+        "train classifier",
+        lambda: train_classifier(
+            stacks, runs / "classifier", clf_cfg, resume=True, progress=progress
+        ),
+    )
+    desc_cfg = descriptor_config(
+        "cpu",
+        train={"epochs": config.descriptor_epochs, "seed": config.seed, "device": config.device},
+    )
+    desc = stages.run(
+        "train descriptor",
+        lambda: train_descriptor(
+            stacks, runs / "descriptor", desc_cfg, resume=True, progress=progress
+        ),
+    )
+    localization = stages.run(
+        "evaluate localization",
+        lambda: _localization(stacks, clf.best_path, desc.best_path, runs, config, progress),
+    )
+
+    pairs: list[PairResult] = []
+    sweeps: dict[str, Any] = {}
+    for map_session, live_session in _pairs(config, list(stacks.stacks)):
+        name = pair_name(map_session, live_session)
+        folder = out / "pairs" / name.replace("->", "-")
+        localizers = stages.run(
+            "map localizers",
+            partial(
+                _map_localizers, stacks, clf.best_path, desc.best_path, map_session, runs, config,
+                progress,
+            ),
+        )  # fmt: skip
+        pair = stages.run(
+            "diagnose",
+            partial(
+                diagnose_pair,
+                stacks,
+                localizers,
+                map_session,
+                live_session,
+                folder,
+                detect_config=_detect_config(config, config.live_every),
+                truth_kinds=("exact", "data") if config.data_truth else ("exact",),
+                progress=progress,
+            ),
+        )
+        pairs.append(pair)
+        sweeps[name] = stages.run(
+            "sweeps", partial(_sweeps, stacks, localizers, pair, folder, config, progress)
+        )
+    comparison = _comparison(pairs)
+    multimap = (
+        stages.run("multi-map", lambda: _multimap(stacks, clf.best_path, runs, config, progress))
+        if config.multimap
+        else None
+    )
+    metrics = {
+        "world": {"size": config.size, "seed": config.seed, "summary": _summary(sim)},
+        "localization": localization,
+        "pairs": {p.name: p.scores for p in pairs},
+        "sweeps": sweeps,
+        "comparison": comparison,
+        "multimap": multimap,
+        "seconds": stages.seconds,
+    }
+    write_json(out / "metrics.json", metrics)
+    from diagnosis.demo_report import write_demo_report
+
+    report = stages.run(
+        "report", lambda: write_demo_report(out, stacks, pairs, metrics, config, stages.seconds)
+    )
+    metrics["seconds"] = stages.seconds
+    write_json(out / "metrics.json", metrics)
+    return DemoResult(out, metrics, report, stages.seconds)
+
+
+def _summary(sim: Any) -> dict[str, Any]:
+    try:
+        from dataclasses import asdict
+
+        return {k: v for k, v in asdict(sim).items() if not isinstance(v, np.ndarray)}
+    except TypeError:
+        return {"repr": repr(sim)}
+
+
+def _detect_config(config: DemoConfig, every: int) -> DetectConfig:
+    wfm = WFMConfig(
+        windows=config.windows, mask_side=config.mask_side, seed=config.seed, fusion=config.fusion
+    )
+    return DetectConfig(live=LiveConfig(every=every), wfm=wfm)
+
+
+def _localization(
+    stacks: PreprocessResult,
+    classifier: Path,
+    descriptor: Path,
+    runs: Path,
+    config: DemoConfig,
+    progress: bool,
+) -> dict[str, Any]:
+    path = runs / "localization.json"
+    key = {"classifier": str(classifier), "descriptor": str(descriptor)}
+    if path.exists() and (saved := read_json(path)).get("key") == key:
+        return dict(saved["report"])
+    index = index_for_session(
+        stacks, descriptor, stacks.map_session, runs / "index" / stacks.map_session,
+        device=config.device, progress=progress,
+    )  # fmt: skip
+    report = evaluate_localization(
+        stacks,
+        classifier=classifier,
+        descriptor=descriptor,
+        index=index,
+        config=LocalizeConfig(refine=True, refine_queries=20),
+        device=config.device,
+        progress=progress,
+    )
+    log.info("\n%s", report.render())
+    write_json(path, {"key": key, "report": report.to_dict(), "text": report.render()})
+    return report.to_dict()
+
+
+def _map_localizers(
+    stacks: PreprocessResult,
+    classifier: Path,
+    descriptor: Path,
+    map_session: str,
+    runs: Path,
+    config: DemoConfig,
+    progress: bool,
+) -> dict[str, Any]:
+    from diagnosis.maps import load_localizer
+
+    clf_path = classifier_for_session(
+        stacks, classifier, map_session, runs / f"classifier-{map_session}",
+        epochs=config.finetune_epochs, progress=progress,
+    )  # fmt: skip
+    index = index_for_session(
+        stacks, descriptor, map_session, runs / "index" / map_session,
+        device=config.device, progress=progress,
+    )  # fmt: skip
+    clf, _ = load_localizer("classifier", clf_path, device=config.device)
+    ret, _ = load_localizer(
+        "retrieval", descriptor, index=index, places_csv=stacks.out / "places.csv",
+        device=config.device,
+    )  # fmt: skip
+    return {"classifier": clf, "retrieval": ret}
+
+
+def _sweeps(
+    stacks: PreprocessResult,
+    localizers: dict[str, Any],
+    pair: PairResult,
+    folder: Path,
+    config: DemoConfig,
+    progress: bool,
+) -> dict[str, Any]:
+    step = max(1, config.sweep_every // config.live_every)
+    keep = np.arange(len(pair.image_ids))[::step]
+    sub = PairResult(
+        pair.map_session,
+        pair.live_session,
+        pair.image_ids[keep],
+        truths={k: [v[i] for i in keep] for k, v in pair.truths.items()},
+    )
+    out: dict[str, Any] = {"ms": {}, "th": {}, "strategies": {}}
+    base = _detect_config(config, config.live_every)
+    for name, loc in localizers.items():
+        out["ms"][name] = ms_sweep(
+            stacks, loc, sub, config.ms_sweep, folder / name / "ms", base=base, progress=progress
+        )
+        if "data" in pair.truths:
+            out["th"][name] = th_sweep(pair.detections[name], pair.truths["data"], config.th_sweep)
+    out["strategies"]["classifier"] = strategy_curve(
+        localizers["classifier"], stacks, pair, config.budgets, folder / "classifier",
+        fusion=config.fusion,
+    )  # fmt: skip
+    retrieval_dsl = strategy_curve(
+        localizers["retrieval"], stacks, pair, (0.1,), folder / "retrieval",
+        strategies=("FULL", "RANDOM", DSLConfig().strategy), fusion=config.fusion,
+    )  # fmt: skip
+    out["strategies"]["retrieval"] = retrieval_dsl
+    return out
+
+
+def _comparison(pairs: list[PairResult]) -> dict[str, Any]:
+    """Classifier vs retrieval on the same live images: scores side by side, map agreement."""
+    table: dict[str, Any] = {}
+    for pair in pairs:
+        if not {"classifier", "retrieval"} <= set(pair.detections):
+            continue
+        a, b = pair.detections["classifier"].maps, pair.detections["retrieval"].maps
+        corr = [
+            float(np.corrcoef(_ranks(x.ravel()), _ranks(y.ravel()))[0, 1])
+            if x.std() > 0 and y.std() > 0
+            else float("nan")
+            for x, y in zip(a, b)
+        ]
+        table[pair.name] = {
+            name: {
+                "top1": pair.scores[name]["exact"]["localizer_top1"],
+                "cell_map": pair.scores[name]["exact"]["cell"]["map"],
+                "region_ap": pair.scores[name]["exact"]["region"]["ap"],
+                "cell_positive_rate": pair.scores[name]["exact"]["cell"]["positive_rate"],
+                "region_positive_rate": pair.scores[name]["exact"]["region"]["positive_rate"],
+            }
+            for name in ("classifier", "retrieval")
+        }
+        table[pair.name]["map_rank_correlation"] = float(np.nanmean(corr))
+    return table
+
+
+def _ranks(x: np.ndarray) -> np.ndarray:
+    order = np.argsort(x, kind="stable")
+    r = np.empty(len(x))
+    r[order] = np.arange(len(x))
+    return r
+
+
+def _multimap(
+    stacks: PreprocessResult, classifier: Path, runs: Path, config: DemoConfig, progress: bool
+) -> dict[str, Any]:
+    """One classifier per season queried with the map season's held-out traversal."""
+    from diagnosis.localization import query_sets
+    from toolkit.splits import SplitConfig
+
+    locs: dict[str, Localizer] = {}
+    for session in stacks.stacks:
+        path = classifier_for_session(
+            stacks, classifier, session, runs / f"classifier-{session}",
+            epochs=config.finetune_epochs, progress=progress,
+        )  # fmt: skip
+        locs[session] = ClassifierLocalizer.load(path, config.device)
+    held_out = query_sets(stacks, SplitConfig())[0]
+    images = torch.from_numpy(held_out.stack.float_images(held_out.indices))
+    result = mutual_diagnosis(locs, images, held_out.stack.places[held_out.indices])
+    log.info("\n%s", result.render())
+    return {
+        "query_set": held_out.name,
+        "maps": result.maps,
+        "places": result.places.tolist(),
+        "inconsistency": result.inconsistency.tolist(),
+        "counts": result.counts.tolist(),
+        "flagged": result.flagged,
+        "text": result.render(),
+    }

@@ -1,0 +1,373 @@
+"""The demo's figures and ``report.html`` (rendering only: every number comes from metrics)."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from diagnosis.experiments import PairResult, season_label
+from toolkit.groundtruth import CellTruth
+from toolkit.metrics import oracle_scores, precision_recall_curve, resample
+from toolkit.plotting import plot_change_examples, plot_curves, plot_pr_curves, plot_series
+from toolkit.preprocess import PreprocessResult
+from toolkit.report import Report, Section, Table, write_report
+
+LOCALIZERS = ("classifier", "retrieval")
+
+
+def _f(x: Any) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and x != x) else f"{x:.3f}"
+
+
+def results_rows(metrics: dict[str, Any], truth: str = "exact") -> list[list[str]]:
+    """One row per (pair, localizer): top-1, cell mAP, region AP, each beside its baseline."""
+    rows = []
+    for pair, by_loc in metrics["pairs"].items():
+        for loc, by_truth in by_loc.items():
+            s = by_truth.get(truth)
+            if s is None:
+                continue
+            c, r = s["cell"], s["region"]
+            rows.append(
+                [
+                    pair,
+                    loc,
+                    _f(s["localizer_top1"]),
+                    _f(c["map"]),
+                    _f(c["positive_rate"]),
+                    _f(c["map"] / c["positive_rate"]) if c["positive_rate"] else "n/a",
+                    _f(r["ap"]),
+                    _f(r["positive_rate"]),
+                    _f(r["ap"] / r["positive_rate"]) if r["positive_rate"] else "n/a",
+                    _f(s.get("oracle", {}).get("map")),
+                ]
+            )
+    return rows
+
+
+RESULTS_HEADER = [
+    "pair",
+    "localizer",
+    "top-1",
+    "cell mAP",
+    "random",
+    "x random",
+    "region AP",
+    "random",
+    "x random",
+    "oracle mAP",
+]
+
+
+def summary_text(metrics: dict[str, Any]) -> str:
+    """The end-of-run table (also in the README): exact-truth results per pair."""
+    widths = [8, 11, 6, 9, 7, 9, 10, 7, 9, 11]
+    lines = ["".join(f"{h:>{w}}" for h, w in zip(RESULTS_HEADER, widths))]
+    for row in results_rows(metrics):
+        lines.append("".join(f"{v:>{w}}" for v, w in zip(row, widths)))
+    return "\n".join(lines)
+
+
+def _examples(stacks: PreprocessResult, pair: PairResult, path: Path, n: int = 3) -> Path | None:
+    exact = pair.truths.get("exact")
+    if not exact or not pair.detections:
+        return None
+    stack = stacks.stacks[pair.live_session]
+    ratio = np.array([t.change_ratio for t in exact])
+    picks = np.argsort(-ratio, kind="stable")[:n]
+    rows = []
+    for k in picks:
+        panels: dict[str, np.ndarray] = {}
+        for loc in LOCALIZERS:
+            if loc in pair.detections:
+                panels[f"{loc} change map"] = pair.detections[loc].maps[k]
+        panels["exact truth"] = exact[k].changed.astype(float)
+        if "data" in pair.truths:
+            panels["registration truth"] = pair.truths["data"][k].changed.astype(float)
+        image_id = int(pair.image_ids[k])
+        rows.append(
+            {
+                "image": stack.float_images([image_id])[0, 0],
+                "title": f"{pair.name} live image {image_id}",
+                "panels": panels,
+            }
+        )
+    plot_change_examples(rows, path)
+    return path
+
+
+def _pooled_pr(maps: np.ndarray, truths: list[CellTruth]) -> tuple[np.ndarray, np.ndarray]:
+    scores, labels = [], []
+    for m, t in zip(maps, truths):
+        if t.accepted:
+            scores.append(resample(m, t.changed.shape[0]).ravel())
+            labels.append(t.changed.ravel())
+    s, y = np.concatenate(scores), np.concatenate(labels)
+    precision, recall, _ = precision_recall_curve(s, y)
+    return precision, recall
+
+
+def _pr_figure(pair: PairResult, path: Path) -> Path | None:
+    exact = pair.truths.get("exact")
+    if not exact:
+        return None
+    curves = {loc: _pooled_pr(pair.detections[loc].maps, exact) for loc in pair.detections}
+    if "data" in pair.truths:
+        oracle = np.stack([oracle_scores(t) for t in pair.truths["data"]])
+        curves["oracle (height diff.)"] = _pooled_pr(oracle, exact)
+    rate = float(np.mean(np.concatenate([t.changed.ravel() for t in exact])))
+    plot_pr_curves(curves, f"{pair.name}: cell level vs exact truth", rate, path)
+    return path
+
+
+def _sweep_figures(metrics: dict[str, Any], figs: Path) -> list[Path]:
+    out = []
+    sweeps = metrics["sweeps"]
+    for loc in LOCALIZERS:
+        rows = {p: s["ms"].get(loc) for p, s in sweeps.items() if s["ms"].get(loc)}
+        if rows:
+            x = [r["ms"] for r in next(iter(rows.values()))]
+            path = figs / f"ms_sweep_{loc}.png"
+            plot_series(
+                x,
+                {f"{p} cell mAP": [r["cell_map"] for r in v] for p, v in rows.items()}
+                | {f"{p} region AP": [r["region_ap"] for r in v] for p, v in rows.items()},
+                xlabel="mask side MS [px at 128 px]",
+                ylabel="AP (exact truth)",
+                title=f"{loc}: mask size sweep (seed 001 Fig. 5)",
+                path=path,
+            )
+            out.append(path)
+        th = {p: s["th"].get(loc) for p, s in sweeps.items() if s["th"].get(loc)}
+        if th:
+            x = [r["th"] for r in next(iter(th.values()))]
+            path = figs / f"th_sweep_{loc}.png"
+            plot_series(
+                x,
+                {p: [r["cell_map"] for r in v] for p, v in th.items()},
+                baseline={
+                    f"{p} random": [r["cell_positive_rate"] for r in v] for p, v in th.items()
+                },
+                xlabel="TH [% of the normalised height]",
+                ylabel="cell mAP (registration truth)",
+                title=f"{loc}: truth threshold sweep",
+                path=path,
+            )
+            out.append(path)
+    for pair, s in sweeps.items():
+        curves = s["strategies"].get("classifier")
+        if not curves:
+            continue
+        path = figs / f"strategies_{pair.replace('->', '-')}.png"
+        plot_curves(
+            {
+                name: ([r["queries"] for r in rows], [r["cell_map"] for r in rows])
+                for name, rows in curves.items()
+            },
+            xlabel="queries made",
+            ylabel="cell mAP (exact truth)",
+            title=f"{pair}: relevance feedback, classifier (seed 000 Fig. 7)",
+            path=path,
+        )
+        out.append(path)
+    return out
+
+
+def _recall_figures(metrics: dict[str, Any], figs: Path) -> list[Path]:
+    out = []
+    for qset, results in metrics["localization"].get("recall", {}).items():
+        radius = "5"
+        series = {r["name"]: r["recall"][radius] for r in results if radius in r["recall"]}
+        if not series:
+            continue
+        n = list(range(1, len(next(iter(series.values()))) + 1))
+        path = figs / f"recall_{qset.replace(' ', '_')}.png"
+        plot_series(
+            n,
+            {k: [100 * v for v in vals] for k, vals in series.items()},
+            xlabel="N",
+            ylabel="recall@N within 5 m [%]",
+            title=f"queries: {qset}",
+            path=path,
+        )
+        out.append(path)
+    return out
+
+
+def _localization_tables(metrics: dict[str, Any]) -> list[Table]:
+    loc = metrics["localization"]
+    tables = []
+    if loc.get("classifier"):
+        tables.append(
+            Table(
+                ["query set", "images", "top-1", "top-5", "top-1 far from edges"],
+                [
+                    [k, int(v["n"]), _f(v["top1"]), _f(v["top5"]), _f(v["top1_far"])]
+                    for k, v in loc["classifier"].items()
+                ],
+                "classifier place accuracy; 'far': more than 5 m from any place-cell edge",
+            )
+        )
+    rows = []
+    for qset, results in loc.get("recall", {}).items():
+        for r in results:
+            rec = r["recall"]
+            rows.append(
+                [qset, r["name"]]
+                + [_f(rec[k][0]) if k in rec else "n/a" for k in ("2", "5", "10", "25")]
+                + [_f(rec["5"][4]) if "5" in rec else "n/a"]
+            )
+    if rows:
+        protocol = next(iter(loc["recall"].values()))[0]["protocol"]
+        tables.append(
+            Table(
+                ["queries", "method", "R@1 2 m", "R@1 5 m", "R@1 10 m", "R@1 25 m", "R@5 5 m"],
+                rows,
+                f"protocol: queries without a database image within the radius "
+                f"{'counted' if protocol['count_queries_without_positive'] else 'left out'}; "
+                f"exclusion: {protocol['exclusion']}",
+            )
+        )
+    if loc.get("refinement"):
+        tables.append(
+            Table(
+                ["queries", "scans", "t before [m]", "rot before [deg]", "t after", "rot after"],
+                [
+                    [
+                        k,
+                        int(v["n"]),
+                        _f(v["t_before_m"]),
+                        _f(v["r_before_deg"]),
+                        _f(v["t_after_m"]),
+                        _f(v["r_after_deg"]),
+                    ]
+                    for k, v in loc["refinement"].items()
+                ],
+                "coarse pose (top-1 neighbour) vs. after registration (medians)",
+            )
+        )
+    return tables
+
+
+def write_demo_report(
+    out: Path,
+    stacks: PreprocessResult,
+    pairs: list[PairResult],
+    metrics: dict[str, Any],
+    config: Any,
+    seconds: dict[str, float],
+) -> Path:
+    """Figures into ``out/figures`` and the self-contained ``out/report.html``."""
+    figs = out / "figures"
+    figs.mkdir(parents=True, exist_ok=True)
+    world_png = out / "data" / "sim" / "world.png"
+    world = figs / "world.png"
+    if world_png.exists():
+        shutil.copyfile(world_png, world)
+    sections = [
+        Section(
+            "Results",
+            text=[
+                "Change detection with masked queries (WFM, seed 001) against the exact truth "
+                "of the synthetic world. Every AP stands beside its positive rate, the AP of "
+                "random scores; 'oracle' is direct height differencing after registration, "
+                "which needs the fine map the method avoids."
+            ],
+            tables=[Table(RESULTS_HEADER, results_rows(metrics, "exact"), "exact truth")],
+        ),
+        Section(
+            "The synthetic world",
+            text=[
+                f"{config.size} world, seed {config.seed}: NCLT-dated seasons "
+                "(WI 2012-01-22 map season, SP, SU, AU); red objects differ from the map."
+            ],
+            figures=[world] if world.exists() else [],
+        ),
+        Section(
+            "Localization",
+            text=[
+                "Classifier top-1 and retrieval recall on the held-out traversal of the map "
+                "season and on the other seasons; the diagnosis can be no better than this."
+            ],
+            tables=_localization_tables(metrics),
+            figures=_recall_figures(metrics, figs),
+        ),
+    ]
+    example_figs, pr_figs = [], []
+    for pair in pairs:
+        slug = pair.name.replace("->", "-")
+        if (p := _examples(stacks, pair, figs / f"examples_{slug}.png")) is not None:
+            example_figs.append(p)
+        if (p := _pr_figure(pair, figs / f"pr_{slug}.png")) is not None:
+            pr_figs.append(p)
+    sections += [
+        Section(
+            "Change maps beside the truth",
+            text=[
+                "Live BEV images (grey) with each localizer's change map, the exact truth and "
+                "the registration-based truth overlaid (brighter = more change)."
+            ],
+            figures=example_figs,
+        ),
+        Section("Precision-recall (cell level)", figures=pr_figs),
+        Section(
+            "Registration-based truth",
+            tables=[
+                Table(RESULTS_HEADER, results_rows(metrics, "data"), "scored on registration truth")
+            ],
+        ),
+        Section(
+            "Sweeps and relevance feedback",
+            text=[
+                "Mask size MS and the truth's height threshold TH (seed 001 Fig. 5); queries "
+                "made vs mAP for the relevance-feedback strategies (seed 000 Fig. 7)."
+            ],
+            figures=_sweep_figures(metrics, figs),
+        ),
+        Section(
+            "Classifier vs retrieval",
+            tables=[
+                Table(
+                    ["pair", "localizer", "top-1", "cell mAP", "region AP", "map rank corr."],
+                    [
+                        [
+                            pair,
+                            loc,
+                            _f(v[loc]["top1"]),
+                            _f(v[loc]["cell_map"]),
+                            _f(v[loc]["region_ap"]),
+                            _f(v["map_rank_correlation"]),
+                        ]
+                        for pair, v in metrics["comparison"].items()
+                        for loc in LOCALIZERS
+                    ],
+                    "same live images; rank correlation of the two change maps per image",
+                )
+            ],
+        ),
+    ]
+    if metrics.get("multimap"):
+        mm = metrics["multimap"]
+        sections.append(
+            Section(
+                "Multi-map mutual diagnosis",
+                text=[
+                    f"One classifier per season, queried with {mm['query_set']}; a map is "
+                    "flagged where it fails while the others localize (seed 001 II)."
+                ],
+                preformatted=[mm["text"]],
+            )
+        )
+    sections.append(
+        Section(
+            "Run",
+            tables=[Table(["stage", "seconds"], [[k, f"{v:.1f}"] for k, v in seconds.items()])],
+            preformatted=[summary_text(metrics)],
+        )
+    )
+    labels = ", ".join(season_label(p.live_session) for p in pairs)
+    report = Report("mapdiag demo report", sections, f"season pairs ending in {labels}")
+    return write_report(out / "report.html", report)
