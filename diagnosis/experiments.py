@@ -226,7 +226,7 @@ def strategy_curve(
             if fusion is not None:
                 cfg = replace(cfg, fusion=fusion)
             result = run_dsl(localizer, images, targets, cfg)
-            s = cell_level(result.maps.numpy(), truths)
+            s = cell_level(result.maps.numpy(), truths, cells=ScoreConfig().cells)
             rows.append(
                 {
                     "budget": float(budget),

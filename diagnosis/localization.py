@@ -219,6 +219,9 @@ def refine_poses(
 ) -> dict[str, float]:
     """Coarse pose (top-1 neighbour's) vs. after registering the live scan to that map scan."""
     from toolkit.groundtruth import register
+    from toolkit.registration import RegistrationConfig
+
+    refine_config = RegistrationConfig(global_fallback=False, voxel_sizes_m=(2.0, 1.0, 0.5, 0.25))
 
     picks = qs.indices[np.linspace(0, len(qs.indices) - 1, min(n, len(qs.indices))).astype(int)]
     live_session = _session(stacks, qs.stack.session)
@@ -234,7 +237,9 @@ def refine_poses(
         map_stack = stacks.stacks[name]
         ref = sessions[name][int(map_stack.scan_index[int(db.image_index[db_pos])])]
         coarse = ref.pose
-        reg = register(live.points, ref.points, np.eye(4))
+        # The coarse pose is metres off, not arbitrary: multi-scale ICP from it, no global
+        # search (FPFH + RANSAC costs seconds per scan and rarely helps from this close).
+        reg = register(live.points, ref.points, np.eye(4), refine_config)
         refined = ref.pose @ reg.transform if reg.accepted else coarse
         accepted += int(reg.accepted)
         before.append(pose_error(coarse, live.pose))

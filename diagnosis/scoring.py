@@ -6,6 +6,12 @@ differencing (the only kind real datasets have). ``score_detection(detection, tr
 computes the cell-level mAP (all-point and seed 000's 51-point), the region-level AP over the
 masked windows (seed 001), point-level rates, and beside them the random baseline and the
 geometric oracle, each with its positive rate.
+
+Cells ranked: by default those occupied in the live scan or the map. A sparse LiDAR BEV image
+is ~99% empty cells, which cannot change; ranking them too (seed 000's "all", still computed
+and reported as ``cell_all``) rewards any detector for knowing where the scan has points --
+an occupancy-only map scores ~30x the random baseline on the tiny world while saying nothing
+about change -- so the random baseline over all cells is no yardstick.
 """
 
 from __future__ import annotations
@@ -45,7 +51,10 @@ TruthKind = Literal["exact", "data"]
 @dataclass(frozen=True)
 class ScoreConfig:
     truth: GroundTruthConfig = field(default_factory=GroundTruthConfig)
-    cells: Literal["all", "occupied"] = param("all", "cells ranked per image (seed 000: all)")
+    cells: Literal["all", "occupied"] = param(
+        "occupied",
+        "cells ranked per image: occupied (by the live scan or the map) or all (seed 000)",
+    )
     seed: int = param(0, "seed of the random baseline")
 
 
@@ -204,6 +213,7 @@ def score_detection(
         "localizer_top1": detection.meta.get("localizer_accuracy", {}).get("top1"),
         "images": len(truths),
         "cell": _cell_dict(cell),
+        "cell_all": _cell_dict(cell_level(detection.maps, truths, cells="all")),
         "region": region,
         "random": _cell_dict(random),
     }
