@@ -36,3 +36,23 @@ def shared_path(shared_data: Path) -> Callable[[str], Path]:
         return path
 
     return get
+
+
+@pytest.fixture(scope="session")
+def tiny_world(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny synthetic world and its image stacks, made once per test run.
+
+    Shared by every xdist worker through a lock in the run's common temp folder, so the
+    end-to-end tests and the notebooks all read one world.
+    """
+    from filelock import FileLock
+
+    from toolkit.preprocess import preprocess
+    from toolkit.sim import simulate
+
+    shared = tmp_path_factory.getbasetemp().parent
+    root = shared / "tiny-world"
+    with FileLock(str(shared / "tiny-world.lock")):
+        simulate(root, "tiny", seed=0, progress=False)  # skips when complete
+        preprocess(root, progress=False)  # skips up-to-date stacks
+    return root

@@ -1,0 +1,60 @@
+"""Every notebook runs top to bottom at the small settings (the suite's tiny world)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import nbformat
+import pytest
+from nbclient import NotebookClient
+
+NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
+
+
+def test_there_are_three_notebooks() -> None:
+    assert [p.name for p in NOTEBOOKS] == [
+        "01_train_descriptor.ipynb",
+        "02_score_change_maps.ipynb",
+        "03_classifier_vs_retrieval.ipynb",
+    ]
+
+
+def test_notebooks_are_committed_without_outputs() -> None:
+    for path in NOTEBOOKS:
+        nb = nbformat.read(path, as_version=4)
+        for cell in nb.cells:
+            if cell.cell_type == "code":
+                assert not cell.outputs and cell.execution_count is None, path.name
+
+
+@pytest.fixture(scope="module")
+def notebook_env(tiny_world: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
+    runs = tmp_path_factory.mktemp("notebook-runs")
+    return {
+        "MAPDIAG_DATA": str(tiny_world),
+        "MAPDIAG_RUNS": str(runs),
+        "MAPDIAG_NOTEBOOK_SETTINGS": "test",
+        "OMP_NUM_THREADS": "1",
+    }
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_notebook_runs(path: Path, notebook_env: dict[str, str], monkeypatch) -> None:
+    for key, value in notebook_env.items():
+        monkeypatch.setenv(key, value)
+    nb = nbformat.read(path, as_version=4)
+    client = NotebookClient(
+        nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
+    )
+    client.execute()
+    images = sum(
+        1
+        for cell in nb.cells
+        if cell.cell_type == "code"
+        for out in cell.get("outputs", [])
+        if "image/png" in out.get("data", {})
+    )
+    assert images >= 2, f"{path.name} showed {images} plots"
+    assert os.environ["MAPDIAG_DATA"] == notebook_env["MAPDIAG_DATA"]
