@@ -84,9 +84,9 @@ def _examples(stacks: PreprocessResult, pair: PairResult, path: Path, n: int = 3
         for loc in LOCALIZERS:
             if loc in pair.detections:
                 panels[f"{loc} change map"] = pair.detections[loc].maps[k]
-        panels["exact truth"] = exact[k].changed.astype(float)
+        panels["exact truth"] = exact[k].changed
         if "data" in pair.truths:
-            panels["registration truth"] = pair.truths["data"][k].changed.astype(float)
+            panels["registration truth"] = pair.truths["data"][k].changed
         image_id = int(pair.image_ids[k])
         rows.append(
             {

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
+from scipy.ndimage import maximum_filter
 
 from toolkit.io import atomic_path
 
@@ -25,13 +26,25 @@ def save(fig: Figure, path: str | Path | None, dpi: int = 110) -> Figure:
 
 
 def _overlay(ax: Any, image: np.ndarray, scores: np.ndarray | None, title: str) -> None:
-    """A BEV image in grey with ``scores`` (resampled to it) as a translucent heat layer."""
+    """A BEV image in grey with ``scores`` (any resolution over the same window) as a
+    translucent heat layer, or a boolean truth grid as red cells."""
     ax.imshow(image, cmap="gray_r", vmin=0, vmax=1, interpolation="nearest")
-    if scores is not None:
+    extent = (-0.5, image.shape[1] - 0.5, image.shape[0] - 0.5, -0.5)
+    if scores is not None and np.asarray(scores).dtype == bool:
+        # Truth: changed cells in red, grown by one cell so sparse LiDAR cells stay visible.
+        grown = maximum_filter(np.asarray(scores), size=3)
+        ax.imshow(
+            np.ma.masked_where(~grown, np.zeros(grown.shape)),  # 0 is red in "autumn"
+            cmap="autumn",
+            vmin=0,
+            vmax=1,
+            extent=extent,
+            interpolation="nearest",
+        )
+    elif scores is not None:
         s = np.asarray(scores, dtype=float)
         lo, hi = np.nanpercentile(s, 1), np.nanpercentile(s, 99.5)
         norm = np.clip((s - lo) / max(hi - lo, 1e-9), 0, 1)
-        extent = (-0.5, image.shape[1] - 0.5, image.shape[0] - 0.5, -0.5)
         ax.imshow(norm, cmap="inferno", alpha=0.55, extent=extent, interpolation="nearest")
     ax.set_title(title, fontsize=8)
     ax.set_xticks([])
@@ -45,8 +58,8 @@ def plot_change_examples(
 
     Args:
         rows: dicts with ``"image"`` (``[H, W]`` in ``[0, 1]``), ``"title"`` and ``"panels"``:
-            an ordered mapping of panel title -> score or truth grid (any resolution covering
-            the same window).
+            an ordered mapping of panel title -> float score map or bool truth grid (any
+            resolution covering the same window).
     """
     n_cols = 1 + max(len(r["panels"]) for r in rows)
     fig = Figure(figsize=(2.3 * n_cols, 2.4 * len(rows)))
