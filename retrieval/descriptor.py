@@ -210,7 +210,7 @@ BACKBONES: dict[str, Callable[[int, DescriptorConfig], Backbone]] = {
 
 
 class GeM(nn.Module):
-    """Generalised mean pooling ``(mean x^p)^(1/p)`` with a learned ``p`` (``[B,C,H,W] -> [B,C]``)."""
+    """Generalised mean ``(mean x^p)^(1/p)``, learned ``p``: ``[B x C x H x W] -> [B x C]``."""
 
     def __init__(self, p: float = 3.0, eps: float = 1e-6) -> None:
         super().__init__()

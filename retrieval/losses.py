@@ -1,13 +1,18 @@
-"""ConLocGAN's losses (seed 002, eqs. (4)-(9)): ``L = L_self + lambda_adv L_adv + lambda_desc L_desc``.
+"""ConLocGAN's losses (seed 002, eqs. (4)-(9)):
+``L = L_self + lambda_adv L_adv + lambda_desc L_desc``.
 
 * ``L_self`` (eqs. (5)-(7)): contrastive over the batch. For the anchor ``Z_orig[i]`` the
   positive is its candidate ``Z_cand[i]`` and the negatives are the other originals and the
   other candidates. Default form ``infonce``: the cross-entropy of ``exp(cos / temperature)``
   with the positive in the denominator (InfoNCE, van den Oord et al. 2018); the raw cosine of
-  eq. (5) has a bounded range and barely separates negatives. The paper's literal ratio
-  ``cos_pos / sum cos_neg`` (positive not in the denominator) is the form ``paper``; cosines are
-  clamped to ``eps`` there, because the log of a non-positive ratio is undefined (a clamped
-  term gives no gradient; ``L_desc`` still pulls such a pair together).
+  eq. (5) has a bounded range and barely separates negatives. ``T = 0.05``: ``L_desc`` is an
+  L1 norm, which grows with ``sqrt(dim)``, and at ``T = 0.1`` it outweighed ``L_self`` on the
+  tiny world (masked pairs, 256-d): ``L_self`` stayed at ``log(2B - 1)`` while the mean
+  cosine between descriptors rose from 0.96 to 0.98 (collapse); at 0.05 it fell to 0.94.
+  The paper's literal ratio ``cos_pos / sum cos_neg`` (positive not in the denominator) is
+  the form ``paper``; cosines are clamped to ``eps`` there, because the log of a
+  non-positive ratio is undefined (a clamped term gives no gradient; ``L_desc`` still pulls
+  such a pair together).
 * ``L_adv`` (eq. (8)): ``D`` maximises ``log D(F_orig) + log(1 - D(F_cand))``; ``G`` minimises
   the same term. For ``G`` the default is the *non-saturating* form (Goodfellow et al. 2014):
   the labels are swapped, ``-log(1 - D(F_orig)) - log D(F_cand)``, whose gradient stays large
@@ -41,7 +46,7 @@ class LossConfig:
     contrastive: Literal["infonce", "paper"] = param(
         "infonce", "L_self form: infonce (exp(cos/T)) or paper (raw cosine ratio, eq. 5)"
     )
-    temperature: float = param(0.1, "InfoNCE temperature T")
+    temperature: float = param(0.05, "InfoNCE temperature T (0.1 let L_desc collapse Z)")
     symmetric: bool = param(
         True, "also anchor each candidate (its original = positive); the paper anchors originals"
     )

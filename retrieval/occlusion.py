@@ -55,7 +55,7 @@ class OcclusionMap:
 
 
 def occluder_offsets(size: int, patch: int, stride: int) -> np.ndarray:
-    """Offsets ``0, stride, ...`` plus a last one flush with the border, so every pixel is covered."""
+    """Offsets ``0, stride, ...`` and one flush with the border: every pixel is covered."""
     if patch >= size:
         return np.zeros(1, dtype=np.int64)
     offsets = np.arange(0, size - patch + 1, stride, dtype=np.int64)

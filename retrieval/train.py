@@ -25,6 +25,7 @@ the validation split against the training images; query sessions are never used.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -94,6 +95,14 @@ class DescriptorTrainConfig:
         0.0, "validation database: training images every N m of path (0 = all)"
     )
     embed_batch_size: int = param(64, "images per forward pass when embedding for validation")
+    val_other_traversals: bool = param(
+        True, "validation retrieves from the other traversals only (as test queries must)"
+    )
+    pair_masks: Literal["one", "both"] = param(
+        "one",
+        "masks per pair: one (at most one member masked: a masked query against an unmasked "
+        "database image, as diagnosis asks) or both (independent masks)",
+    )
 
     def __post_init__(self) -> None:
         if not self.lr > 0 or self.lr_step_epochs < 1 or not 0 < self.lr_gamma <= 1:
@@ -104,11 +113,12 @@ class DescriptorTrainConfig:
 
 #: Named presets (nested overrides of the defaults). ``paper``: seed 002's choices (VGG16, the
 #: raw-cosine ratio anchored on originals only, every other sample a negative, d_lambda
-#: 0.5 m); ``self`` / ``self+desc``: the loss ablations; ``cpu``: the default network with a
-#: learning rate that converges in the few epochs a CPU affords.
+#: 0.5 m); ``self`` / ``self+desc``: the loss ablations; ``cpu``: the default network at
+#: 5x the paper's learning rate, which converges in the few epochs a CPU affords (on the tiny
+#: world 1e-3 collapsed every descriptor onto one direction within two steps).
 PRESETS: dict[str, dict[str, Any]] = {
     "default": {},
-    "cpu": {"lr": 1e-3, "lr_step_epochs": 10},
+    "cpu": {"lr": 1e-4, "lr_step_epochs": 10},
     "paper": {
         "model": {"backbone": "vgg16"},
         "loss": {"contrastive": "paper", "symmetric": False, "negative_exclusion_m": 0.0},
@@ -169,43 +179,64 @@ def recall_at_1(
     db_z: np.ndarray,
     db_xy: np.ndarray,
     radius_m: float,
+    query_groups: np.ndarray | None = None,
+    db_groups: np.ndarray | None = None,
     chunk: int = 1024,
 ) -> tuple[float, int]:
     """Recall@1 of L1 nearest-neighbour retrieval (seed 002 IV-A: L1 distance).
 
     Protocol: a query is right when its nearest database descriptor was taken within
     ``radius_m`` of it; queries with no database image within ``radius_m`` are left out of
-    the denominator; no exclusion window. Returns ``(recall, counted queries)``.
+    the denominator; with groups (e.g. traversals), database images of the query's own group
+    are left out entirely (an exclusion window by traversal). Returns
+    ``(recall, counted queries)``.
 
     Args:
         query_z, db_z: float ``[Q x D]``, ``[N x D]`` descriptors.
         query_xy, db_xy: float ``[Q x 2]``, ``[N x 2]`` positions [m].
+        query_groups, db_groups: int ``[Q]``, ``[N]`` or None (no exclusion).
     """
-    from scipy.spatial import cKDTree
-
     if len(db_z) == 0:
         raise DatasetError("recall@1: the database is empty")
+    if (query_groups is None) != (db_groups is None):
+        raise ValueError("give both query_groups and db_groups, or neither")
     qz, dz = torch.from_numpy(np.asarray(query_z)), torch.from_numpy(np.asarray(db_z))
-    nearest = np.concatenate(
-        [
-            torch.cdist(qz[s : s + chunk], dz, p=1).argmin(1).numpy()
-            for s in range(0, len(qz), chunk)
-        ]
-        or [np.zeros(0, dtype=np.int64)]
-    )
-    has_positive = (
-        np.array(
-            [
-                bool(n)
-                for n in cKDTree(db_xy).query_ball_point(query_xy, radius_m, return_length=True)
-            ]
-        )
-        if len(query_xy)
-        else np.zeros(0, dtype=bool)
-    )
-    right = np.linalg.norm(np.asarray(db_xy)[nearest] - np.asarray(query_xy), axis=1) <= radius_m
-    counted = int(has_positive.sum())
-    return (float(right[has_positive].mean()) if counted else 0.0), counted
+    qxy = torch.from_numpy(np.asarray(query_xy, dtype=np.float64))
+    dxy = torch.from_numpy(np.asarray(db_xy, dtype=np.float64))
+    right, counted = 0, 0
+    for s in range(0, len(qz), chunk):
+        d = torch.cdist(qz[s : s + chunk], dz, p=1)
+        gap = torch.cdist(qxy[s : s + chunk], dxy)  # [q, N] metres
+        if query_groups is not None and db_groups is not None:
+            same = torch.from_numpy(
+                np.asarray(query_groups)[s : s + chunk, None] == np.asarray(db_groups)[None]
+            )
+            d = d.masked_fill(same, torch.inf)
+            gap = gap.masked_fill(same, torch.inf)
+        has_positive = (gap <= radius_m).any(dim=1)
+        hit = gap.gather(1, d.argmin(dim=1, keepdim=True))[:, 0] <= radius_m
+        right += int((hit & has_positive).sum())
+        counted += int(has_positive.sum())
+    return (right / counted if counted else 0.0), counted
+
+
+def pair_augmentation(
+    config: DescriptorTrainConfig, n: int, height: int, width: int, generator: torch.Generator
+) -> tuple[AugmentParams, AugmentParams]:
+    """Augmentation of ``n`` pairs (originals, candidates), drawn for the global batch.
+
+    Both members always get their own small shift and rotation. With ``pair_masks = one`` a
+    candidate is masked only when its original is not, so every masked view is matched
+    against an unmasked one, as a masked diagnosis query is against the map's database; two
+    independent windows (a 32 px keep window against an erased other view) often leave a
+    pair nothing in common. Tiny world, ``cpu`` preset, 8 epochs: ``one`` reached
+    ``L_self`` 3.12 and held-out recall@1 (5 m) 0.87, ``both`` 3.70 and 0.67.
+    """
+    orig = augment.draw(config.augment, n, height, width, generator)
+    cand = augment.draw(config.augment, n, height, width, generator)
+    if config.pair_masks == "one":
+        cand = dataclasses.replace(cand, masked=cand.masked & ~orig.masked)
+    return orig, cand
 
 
 @contextmanager
@@ -305,7 +336,8 @@ class DescriptorTraining:
         cfg = self.config.train
         if cfg.batch_size % self.dist.world_size:
             raise ConfigError(
-                f"global batch {cfg.batch_size} does not split over {self.dist.world_size} processes"
+                f"global batch {cfg.batch_size} does not split over "
+                f"{self.dist.world_size} processes"
             )
         order_gen = epoch_generator(cfg.seed, epoch, stream=0)
         cand_gen = epoch_generator(cfg.seed, epoch, stream=1)
@@ -319,10 +351,7 @@ class DescriptorTraining:
         bar = tqdm(batches, desc=f"descriptor epoch {epoch + 1}", disable=not progress, leave=False)
         for batch in bar:
             _, h, w = self.shape
-            aug = (
-                augment.draw(self.config.augment, cfg.batch_size, h, w, aug_gen),
-                augment.draw(self.config.augment, cfg.batch_size, h, w, aug_gen),
-            )
+            aug = pair_augmentation(self.config, cfg.batch_size, h, w, aug_gen)
             running.update(self.step(pairs.anchors[batch], candidates[batch], aug))
             bar.set_postfix({k: f"{v:.3f}" for k, v in running.means().items()})
         bar.close()
@@ -415,15 +444,27 @@ class DescriptorTraining:
         )
 
     def validate(self) -> dict[str, float]:
-        """Recall@1 at ``val_radius_m`` of the validation images against the training images.
+        """Recall@1 at ``val_radius_m`` of the validation images against the training images
+        of the *other* traversals (``val_other_traversals``).
 
-        Every rank computes it (same weights, same answer), so all ranks agree on ``best``.
+        Why other traversals: a validation image's own traversal holds its neighbours 2 m
+        away, which any descriptor retrieves (on the tiny world recall saturated at 20 of 21
+        after two epochs and stopped telling checkpoints apart), while the held-out traversal
+        and the query seasons are always another drive. Every rank computes it (same
+        weights, same answer), so all ranks agree on ``best``.
         """
         stack, val, db = self.data.stack, self.data.splits.val, self.data.database
         kw = {"batch_size": self.config.embed_batch_size, "device": self.device}
         zq = embed_stack(self.g, stack, val, **kw)  # type: ignore[arg-type]
         zd = embed_stack(self.g, stack, db, **kw)  # type: ignore[arg-type]
-        recall, counted = recall_at_1(zq, self.xy[val], zd, self.xy[db], self.config.val_radius_m)
+        groups = (
+            (stack.traversals[val], stack.traversals[db])
+            if self.config.val_other_traversals
+            else (None, None)
+        )
+        recall, counted = recall_at_1(
+            zq, self.xy[val], zd, self.xy[db], self.config.val_radius_m, *groups
+        )
         if counted == 0:
             log.warning(
                 "validation: no validation image has a database image within %.1f m",

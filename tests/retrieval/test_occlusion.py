@@ -38,7 +38,7 @@ def test_heatmap_lights_up_what_the_descriptor_sees() -> None:
     # the position at (0, 0) blanks that corner: Z goes from normalize([64, 1]) to [0, 1],
     # so the shift there is 1 - 1/sqrt(64^2 + 1) and 0 at every other position.
     image = torch.ones(1, 32, 32)
-    result = occlusion_map(CornerProbe(), image, OcclusionConfig(patch_px=8, stride_px=8))  # type: ignore[arg-type]
+    result = occlusion_map(CornerProbe(), image, OcclusionConfig(patch_px=8, stride_px=8))
     expected = 1 - 1 / np.sqrt(64**2 + 1)
     assert result.coarse.shape == (4, 4)
     assert result.coarse[0, 0] == pytest.approx(expected, rel=1e-5)
@@ -54,8 +54,8 @@ def test_overlapping_positions_average_and_l2_metric() -> None:
     # and none at offset 8. Pixel (5, 5) is covered by the four positions with t, l in
     # {0, 4}: its heat is their mean. For unit vectors |a - b| = sqrt(2 (1 - cos)) >= 1 - cos.
     image = torch.ones(1, 16, 16)
-    cos = occlusion_map(CornerProbe(), image, OcclusionConfig(8, 4, metric="cosine"))  # type: ignore[arg-type]
-    l2 = occlusion_map(CornerProbe(), image, OcclusionConfig(8, 4, metric="l2"))  # type: ignore[arg-type]
+    cos = occlusion_map(CornerProbe(), image, OcclusionConfig(8, 4, metric="cosine"))
+    l2 = occlusion_map(CornerProbe(), image, OcclusionConfig(8, 4, metric="l2"))
     assert cos.coarse.shape == (3, 3)
     assert cos.heatmap[5, 5] == pytest.approx(cos.coarse[:2, :2].mean(), rel=1e-5)
     assert bool((l2.coarse >= cos.coarse).all()) and l2.coarse[0, 0] > cos.coarse[0, 0]
@@ -79,7 +79,7 @@ def test_real_descriptor_chunked_equals_unchunked(tmp_path: Path) -> None:
 
 def test_bad_inputs() -> None:
     with pytest.raises(ValueError, match=r"expected one image \[C, H, W\]"):
-        occlusion_map(CornerProbe(), torch.ones(1, 1, 8, 8))  # type: ignore[arg-type]
+        occlusion_map(CornerProbe(), torch.ones(1, 1, 8, 8))
     with pytest.raises(ValueError, match="differ in size"):
         plot_occlusion(np.zeros((8, 8)), np.zeros((4, 4)))
     with pytest.raises(ValueError, match="patch_px, stride_px and batch_size"):

@@ -26,6 +26,7 @@ from retrieval.train import (  # noqa: E402
     DescriptorTrainConfig,
     DescriptorTraining,
     descriptor_config,
+    pair_augmentation,
     recall_at_1,
     train_descriptor,
 )
@@ -169,6 +170,34 @@ def test_recall_at_1_known_values() -> None:
     assert recall_at_1(qz, qxy, dz, dxy, 5.0) == (0.5, 2)
     with pytest.raises(DatasetError, match="database is empty"):
         recall_at_1(qz, qxy, dz[:0], dxy[:0], 5.0)
+
+
+def test_recall_at_1_leaves_out_the_query_traversal() -> None:
+    # Query (traversal 0) at x = 0. Database: its own traversal's image at x = 1 (descriptor
+    # identical: nearest) and traversal 1's images at x = 2 and 50. Without groups the
+    # nearest (x = 1) is right. With groups x = 1 is out; the nearest left is x = 50 (L1 0.5
+    # vs 0.9): wrong, though x = 2 is a positive. A traversal-1 query at x = 50 has only its
+    # own traversal near it and is not counted.
+    qz = np.array([[0.0], [5.0]], dtype=np.float32)
+    dz = np.array([[0.0], [0.9], [0.5]], dtype=np.float32)
+    qxy = np.array([[0.0, 0.0], [50.0, 0.0]])
+    dxy = np.array([[1.0, 0.0], [2.0, 0.0], [50.0, 0.0]])
+    assert recall_at_1(qz[:1], qxy[:1], dz, dxy, 5.0) == (1.0, 1)
+    q_groups, db_groups = np.array([0, 1]), np.array([0, 1, 1])
+    assert recall_at_1(qz, qxy, dz, dxy, 5.0, q_groups, db_groups) == (0.0, 1)
+    with pytest.raises(ValueError, match="both query_groups and db_groups"):
+        recall_at_1(qz, qxy, dz, dxy, 5.0, q_groups)
+
+
+@pytest.mark.parametrize("mode", ["one", "both"])
+def test_pair_masks(mode: str) -> None:
+    config = tiny_config(pair_masks=mode, augment={"mask_probability": 0.6})
+    orig, cand = pair_augmentation(config, 400, 32, 32, torch.Generator().manual_seed(0))
+    both = int((orig.masked & cand.masked).sum())
+    # one: never both. both: independent draws, 0.6^2 of 400 = 144 expected.
+    assert both == 0 if mode == "one" else 100 < both < 190
+    assert bool(orig.masked.any()) and bool(cand.masked.any())
+    assert not torch.equal(orig.shift, cand.shift)  # each member keeps its own shift
 
 
 def test_presets() -> None:
