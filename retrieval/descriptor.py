@@ -65,6 +65,8 @@ class DescriptorConfig:
     weights: str = param("", "local backbone weights file (never downloaded); '' = from scratch")
 
     def __post_init__(self) -> None:
+        if self.backbone not in BACKBONES:
+            raise ValueError(f"unknown backbone {self.backbone!r}; choose from {sorted(BACKBONES)}")
         if self.dim < 1 or self.width < 1 or self.disc_width < 1 or self.grid < 1:
             raise ValueError("dim, width, disc_width and grid must be >= 1")
         if len(self.disc_blocks) != len(TAP_STRIDES) + 1 or min(self.disc_blocks) < 1:
@@ -227,10 +229,6 @@ class Descriptor(nn.Module):
 
     def __init__(self, in_channels: int, config: DescriptorConfig) -> None:
         super().__init__()
-        if config.backbone not in BACKBONES:
-            raise ConfigError(
-                f"unknown backbone {config.backbone!r}; choose from {sorted(BACKBONES)}"
-            )
         self.in_channels = in_channels
         self.config = config
         #: ``(C, H, W)`` the model was trained on, once known (set by training and loading).

@@ -40,6 +40,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 from retrieval.descriptor import DescriptorConfig, build_descriptor, build_discriminator
 from retrieval.embed import DESCRIPTOR_KIND, embed_stack
+from retrieval.evaluate import Exclusion, recall_at_n
 from retrieval.losses import (
     LossConfig,
     contrastive_loss,
@@ -185,10 +186,10 @@ def recall_at_1(
 ) -> tuple[float, int]:
     """Recall@1 of L1 nearest-neighbour retrieval (seed 002 IV-A: L1 distance).
 
-    Protocol: a query is right when its nearest database descriptor was taken within
-    ``radius_m`` of it; queries with no database image within ``radius_m`` are left out of
-    the denominator; with groups (e.g. traversals), database images of the query's own group
-    are left out entirely (an exclusion window by traversal). Returns
+    Protocol (:func:`retrieval.evaluate.recall_at_n`): a query is right when its nearest
+    database descriptor was taken within ``radius_m`` of it; queries with no database image
+    within ``radius_m`` are left out of the denominator; with groups (e.g. traversals),
+    database images of the query's own group are left out entirely. Returns
     ``(recall, counted queries)``.
 
     Args:
@@ -200,24 +201,24 @@ def recall_at_1(
         raise DatasetError("recall@1: the database is empty")
     if (query_groups is None) != (db_groups is None):
         raise ValueError("give both query_groups and db_groups, or neither")
+    exclusion = Exclusion()
+    if query_groups is not None and db_groups is not None:
+        exclusion = Exclusion.same_traversal(query_groups, db_groups)
     qz, dz = torch.from_numpy(np.asarray(query_z)), torch.from_numpy(np.asarray(db_z))
-    qxy = torch.from_numpy(np.asarray(query_xy, dtype=np.float64))
-    dxy = torch.from_numpy(np.asarray(db_xy, dtype=np.float64))
-    right, counted = 0, 0
+    nearest = []
     for s in range(0, len(qz), chunk):
         d = torch.cdist(qz[s : s + chunk], dz, p=1)
-        gap = torch.cdist(qxy[s : s + chunk], dxy)  # [q, N] metres
-        if query_groups is not None and db_groups is not None:
-            same = torch.from_numpy(
-                np.asarray(query_groups)[s : s + chunk, None] == np.asarray(db_groups)[None]
-            )
-            d = d.masked_fill(same, torch.inf)
-            gap = gap.masked_fill(same, torch.inf)
-        has_positive = (gap <= radius_m).any(dim=1)
-        hit = gap.gather(1, d.argmin(dim=1, keepdim=True))[:, 0] <= radius_m
-        right += int((hit & has_positive).sum())
-        counted += int(has_positive.sum())
-    return (right / counted if counted else 0.0), counted
+        rows = np.arange(s, s + len(d))
+        items = np.broadcast_to(np.arange(len(dz)), d.shape)
+        d = d.masked_fill(torch.from_numpy(exclusion.excluded(rows, items)), torch.inf)
+        best = d.argmin(dim=1)
+        nearest.append(torch.where(torch.isinf(d.min(dim=1).values), -1, best).numpy())
+    retrieved = np.concatenate(nearest or [np.zeros(0, dtype=np.int64)])[:, None]
+    result = recall_at_n(
+        query_xy, retrieved, db_xy, radii_m=(radius_m,), n_max=1, exclusion=exclusion
+    )
+    counted = result.protocol.queries - result.protocol.without_positive[0]
+    return (result.at(radius_m, 1) if counted else 0.0), counted
 
 
 def pair_augmentation(

@@ -87,8 +87,10 @@ def test_bad_inputs_and_configs() -> None:
     g = build_descriptor(DescriptorConfig(width=8), 1)
     with pytest.raises(ValueError, match=r"expected images \[B, 1, H, W\], got \[2, 3, 32, 32\]"):
         g(torch.rand(2, 3, 32, 32))
-    with pytest.raises(ConfigError, match="unknown backbone 'vit'"):
-        build_descriptor(DescriptorConfig(backbone="vit"), 1)
+    with pytest.raises(ValueError, match="unknown backbone 'vit'; choose from"):
+        DescriptorConfig(backbone="vit")
+    with pytest.raises(ConfigError, match="in_channels must be >= 1"):
+        build_descriptor(DescriptorConfig(), 0)
     with pytest.raises(ValueError, match="one resolution"):
         DescriptorConfig(disc_blocks=(3, 3, 2, 1))
     with pytest.raises(ValueError, match="needs 4 positive counts"):
