@@ -155,8 +155,16 @@ def run_dsl(
     images: torch.Tensor,
     targets: np.ndarray | torch.Tensor,
     config: DSLConfig | None = None,
+    *,
+    answers: QueryResults | None = None,
 ) -> DSLResult:
-    """Relevance-feedback diagnosis of live images ``[N, C, H, W]`` with places ``[N]``."""
+    """Relevance-feedback diagnosis of live images ``[N, C, H, W]`` with places ``[N]``.
+
+    ``answers``: the ``N x 24`` answers of a ``FULL`` run on the same images, replayed instead
+    of querying again. A query's answer does not depend on when it is asked, so replaying
+    gives exactly the maps and query counts of a live run; budget curves over many
+    strategies use it to pay for the ``M x N`` queries once.
+    """
     config = config or DSLConfig()
     n, _, h, w = images.shape
     rois = roi_layout(h, w)
@@ -177,18 +185,27 @@ def run_dsl(
         count = query_budget(n, m, config.budget)
         centers = (rois[:, :2] + rois[:, 2:] / 2).numpy().astype(np.float64)
         state = DSLState(np.zeros((n, m), bool), centers, np.random.default_rng(config.seed))
+        if answers is not None and tuple(answers.ranks.shape) != (n, m):
+            raise ValueError(
+                f"replayed answers must be [{n}, {m}], got {list(answers.ranks.shape)}"
+            )
         for _ in range(count):
             i, r, followed = strategy(state)
-            answer = run_queries(
-                localizer, images[i : i + 1], targets_np[i : i + 1], rois[r : r + 1], "keep"
+            answer = (
+                answers.select(slice(i, i + 1))
+                if answers is not None
+                else run_queries(
+                    localizer, images[i : i + 1], targets_np[i : i + 1], rois[r : r + 1], "keep"
+                )
             )
+            col = r if answers is not None else 0
             state.visited[i, r] = True
             state.images.append(i)
             state.rois.append(r)
-            state.ranks.append(int(answer.ranks[0, 0]))
+            state.ranks.append(int(answer.ranks[0, col]))
             state.followed.append(followed)
-            ranks[i, r], ent[i, r] = answer.ranks[0, 0], answer.entropy[0, 0]
-            prob[i, r] = answer.target_prob[0, 0]
+            ranks[i, r], ent[i, r] = answer.ranks[0, col], answer.entropy[0, col]
+            prob[i, r] = answer.target_prob[0, col]
             active[i, r] = True
         order = np.stack([state.images, state.rois], axis=1)
     queries = QueryResults(ranks, ent, prob, windows, "keep")

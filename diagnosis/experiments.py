@@ -208,7 +208,11 @@ def strategy_curve(
     strategies: Sequence[str] | None = None,
     fusion: Any = None,
 ) -> dict[str, list[dict[str, float]]]:
-    """Relevance feedback: queries used and cell mAP per strategy and budget (cached)."""
+    """Relevance feedback: queries used and cell mAP per strategy and budget (cached).
+
+    The ``M x N`` candidate answers are computed once and replayed to every strategy
+    (:func:`diagnosis.dsl.run_dsl`), which gives the same maps as querying live.
+    """
     path = Path(out) / "strategies.json"
     key = {"budgets": list(budgets), "images": pair.image_ids.tolist(), "truth": truth}
     if path.exists() and (saved := read_json(path)).get("key") == key:
@@ -218,6 +222,7 @@ def strategy_curve(
     targets = stack.places[pair.image_ids]
     truths = pair.truths[truth]
     names = list(strategies or STRATEGIES)
+    full = run_dsl(localizer, images, targets, DSLConfig(strategy="FULL")).queries
     curves: dict[str, list[dict[str, float]]] = {}
     for name in names:
         rows = []
@@ -225,7 +230,7 @@ def strategy_curve(
             cfg = DSLConfig(strategy=name, budget=budget)
             if fusion is not None:
                 cfg = replace(cfg, fusion=fusion)
-            result = run_dsl(localizer, images, targets, cfg)
+            result = run_dsl(localizer, images, targets, cfg, answers=full)
             s = cell_level(result.maps.numpy(), truths, cells=ScoreConfig().cells)
             rows.append(
                 {

@@ -80,3 +80,13 @@ def test_errors(images: torch.Tensor) -> None:
         DSLConfig(budget=0.0)
     with pytest.raises(ValueError, match="no query at all"):
         run_dsl(StaticFractionLocalizer(), images[:1], [0], DSLConfig("RANDOM", budget=0.01))
+
+
+@pytest.mark.parametrize("name", ["RANDOM", "RANK>1", "RANK>AVG", "RANK>1 CHAIN SPATIAL"])
+def test_replayed_answers_give_the_live_result(name: str, images: torch.Tensor) -> None:
+    loc = StaticFractionLocalizer()
+    full = run_dsl(loc, images, np.zeros(2, int), DSLConfig("FULL")).queries
+    live = run_dsl(loc, images, np.zeros(2, int), DSLConfig(name, 0.3, seed=4))
+    replay = run_dsl(loc, images, np.zeros(2, int), DSLConfig(name, 0.3, seed=4), answers=full)
+    assert np.array_equal(live.order, replay.order)
+    assert torch.equal(live.maps, replay.maps)
