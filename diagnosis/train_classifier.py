@@ -34,6 +34,7 @@ from toolkit.training import (
     init_distributed,
     process_device,
     set_seed,
+    split_runtime,
 )
 
 log = logging.getLogger(__name__)
@@ -187,9 +188,11 @@ def train_classifier(
         len(data.splits.test),
         task.shape,
     )
+    comparable, runtime = split_runtime(to_dict(config))
     header = {
         "kind": "classifier",
-        "config": to_dict(config),
+        "config": comparable,
+        "runtime": {**runtime, "world_size": dist.world_size},
         "input_shape": list(task.shape),
         "stacks": str(stacks.out),
         "map_session": session or stacks.map_session,

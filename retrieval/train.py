@@ -69,6 +69,7 @@ from toolkit.training import (
     init_distributed,
     process_device,
     set_seed,
+    split_runtime,
 )
 
 log = logging.getLogger(__name__)
@@ -481,26 +482,15 @@ class DescriptorFit(FitResult):
     pairs: dict[str, float] = field(default_factory=dict)
 
 
-#: Fields that change how a run is executed, not what it computes (a resumed run may differ).
-RUNTIME_FIELDS = ("epochs", "device", "threads")
-
-
 def checkpoint_header(
     config: DescriptorTrainConfig, shape: tuple[int, int, int], data: DescriptorData, dist: Dist
 ) -> dict[str, Any]:
     """Header of every checkpoint: enough for :func:`retrieval.embed.load_descriptor`."""
-    resolved = to_dict(config)
-    comparable = {
-        **resolved,
-        "train": {k: v for k, v in resolved["train"].items() if k not in RUNTIME_FIELDS},
-    }
+    comparable, runtime = split_runtime(to_dict(config))
     return {
         "kind": DESCRIPTOR_KIND,
         "config": comparable,
-        "runtime": {
-            **{k: resolved["train"][k] for k in RUNTIME_FIELDS},
-            "world_size": dist.world_size,
-        },
+        "runtime": {**runtime, "world_size": dist.world_size},
         "architecture": to_dict(config.model),
         "input_shape": list(shape),
         "stack": str(data.stack.path),

@@ -46,6 +46,24 @@ class TrainConfig:
             raise ValueError("epochs and batch_size must be >= 1")
 
 
+#: Training fields that may change between an interrupted run and its resumption (more
+#: epochs, another device) without changing what is being trained.
+RUNTIME_FIELDS = ("epochs", "device", "threads")
+
+
+def split_runtime(resolved: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A resolved model config (with a ``train`` section) -> (comparable part, runtime part).
+
+    The comparable part goes into checkpoint headers and must match on ``--resume``.
+    """
+    train = resolved.get("train", {})
+    comparable = {
+        **resolved,
+        "train": {k: v for k, v in train.items() if k not in RUNTIME_FIELDS},
+    }
+    return comparable, {k: train[k] for k in RUNTIME_FIELDS if k in train}
+
+
 def set_seed(seed: int) -> None:
     """Seed Python, numpy and torch, and ask torch for deterministic kernels."""
     random.seed(seed)
