@@ -13,6 +13,8 @@ the full (small world) and ``quick`` (tiny world) settings.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import time
 from collections.abc import Callable
@@ -60,11 +62,12 @@ class DemoConfig:
     seed: int = param(0, "seed of the world and of every model")
     device: Literal["auto", "cpu", "cuda"] = param("auto", "auto, cpu or cuda")
     pairs: tuple[str, ...] = param(NCLT_PAIRS, "season pairs MAP:LIVE (seed 001's WI-SP, ...)")
-    classifier_epochs: int = param(10, "classifier training epochs (map season)")
-    descriptor_epochs: int = param(8, "descriptor training epochs (map season)")
-    finetune_epochs: int = param(3, "classifier epochs on another map season (map update)")
-    live_every: int = param(8, "diagnose every k-th live image in a place class")
-    sweep_every: int = param(16, "MS sweep: every k-th live image")
+    classifier_epochs: int = param(6, "classifier training epochs (map season)")
+    descriptor_epochs: int = param(2, "descriptor training epochs (map season)")
+    finetune_epochs: int = param(2, "classifier epochs on another map season (map update)")
+    train_every: int = param(2, "train on every k-th map image (neighbours 2 m apart)")
+    live_every: int = param(12, "diagnose every k-th live image in a place class")
+    sweep_every: int = param(24, "MS sweep: every k-th live image")
     windows: int = param(32, "WFM windows per live image")
     mask_side: int = param(50, "WFM window side MS [px] (seed 001's 100 at 256 px)")
     ms_sweep: tuple[int, ...] = param(
@@ -82,10 +85,11 @@ DEMO_PRESETS: dict[str, dict[str, Any]] = {
     "quick": {
         "size": "tiny",
         "classifier_epochs": 6,
-        "descriptor_epochs": 3,
+        "descriptor_epochs": 2,
         "finetune_epochs": 1,
-        "live_every": 3,
-        "sweep_every": 6,
+        "train_every": 1,
+        "live_every": 4,
+        "sweep_every": 8,
         "windows": 16,
         "ms_sweep": (25, 50, 75),
         "th_sweep": (8.0, 20.0, 40.0),
@@ -148,21 +152,23 @@ def run_demo(
     )
     stacks = stages.run("preprocess", lambda: preprocess(data, progress=progress))
     train = TrainConfig(epochs=config.classifier_epochs, seed=config.seed, device=config.device)
-    clf_cfg = replace(ClassifierConfig(), train=train)
+    base = ClassifierConfig()
+    clf_cfg = replace(base, train=train, split=replace(base.split, train_every=config.train_every))
     clf = stages.run(
         "train classifier",
         lambda: train_classifier(
-            stacks, runs / "classifier", clf_cfg, resume=True, progress=progress
+            stacks, keyed(runs, "classifier", clf_cfg), clf_cfg, resume=True, progress=progress
         ),
     )
     desc_cfg = descriptor_config(
         "cpu",
         train={"epochs": config.descriptor_epochs, "seed": config.seed, "device": config.device},
+        split={"train_every": config.train_every},
     )
     desc = stages.run(
         "train descriptor",
         lambda: train_descriptor(
-            stacks, runs / "descriptor", desc_cfg, resume=True, progress=progress
+            stacks, keyed(runs, "descriptor", desc_cfg), desc_cfg, resume=True, progress=progress
         ),
     )
     localization = stages.run(
@@ -226,6 +232,13 @@ def run_demo(
     return DemoResult(out, metrics, report, stages.seconds)
 
 
+def keyed(runs: Path, name: str, config: Any) -> Path:
+    """``runs/<name>-<hash of the config>``: a changed configuration trains afresh beside the
+    old run instead of refusing to resume it; an unchanged one resumes or skips."""
+    digest = hashlib.sha1(json.dumps(to_dict(config), sort_keys=True).encode()).hexdigest()
+    return runs / f"{name}-{digest[:8]}"
+
+
 def _summary(sim: Any) -> dict[str, Any]:
     try:
         from dataclasses import asdict
@@ -255,7 +268,7 @@ def _localization(
     if path.exists() and (saved := read_json(path)).get("key") == key:
         return dict(saved["report"])
     index = index_for_session(
-        stacks, descriptor, stacks.map_session, runs / "index" / stacks.map_session,
+        stacks, descriptor, stacks.map_session, descriptor.parent / "index" / stacks.map_session,
         device=config.device, progress=progress,
     )  # fmt: skip
     report = evaluate_localization(
@@ -263,7 +276,7 @@ def _localization(
         classifier=classifier,
         descriptor=descriptor,
         index=index,
-        config=LocalizeConfig(refine=True, refine_queries=20),
+        config=LocalizeConfig(refine=True, refine_queries=10),
         device=config.device,
         progress=progress,
     )
@@ -284,11 +297,11 @@ def _map_localizers(
     from diagnosis.maps import load_localizer
 
     clf_path = classifier_for_session(
-        stacks, classifier, map_session, runs / f"classifier-{map_session}",
+        stacks, classifier, map_session, classifier.parent / f"finetuned-{map_session}",
         epochs=config.finetune_epochs, progress=progress,
     )  # fmt: skip
     index = index_for_session(
-        stacks, descriptor, map_session, runs / "index" / map_session,
+        stacks, descriptor, map_session, descriptor.parent / "index" / map_session,
         device=config.device, progress=progress,
     )  # fmt: skip
     clf, _ = load_localizer("classifier", clf_path, device=config.device)
@@ -317,6 +330,7 @@ def _sweeps(
     )
     out: dict[str, Any] = {"ms": {}, "th": {}, "strategies": {}}
     base = _detect_config(config, config.live_every)
+    base = replace(base, wfm=replace(base.wfm, windows=max(8, config.windows // 2)))
     for name, loc in localizers.items():
         out["ms"][name] = ms_sweep(
             stacks, loc, sub, config.ms_sweep, folder / name / "ms", base=base, progress=progress
@@ -379,7 +393,7 @@ def _multimap(
     locs: dict[str, Localizer] = {}
     for session in stacks.stacks:
         path = classifier_for_session(
-            stacks, classifier, session, runs / f"classifier-{session}",
+            stacks, classifier, session, classifier.parent / f"finetuned-{session}",
             epochs=config.finetune_epochs, progress=progress,
         )  # fmt: skip
         locs[session] = ClassifierLocalizer.load(path, config.device)

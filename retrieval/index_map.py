@@ -25,7 +25,7 @@ from retrieval.localizer import (
     mean_entropy,
     pdv_from_neighbours,
 )
-from toolkit.config import to_dict
+from toolkit.config import replace, to_dict
 from toolkit.errors import DatasetError
 from toolkit.places import PlaceTable
 from toolkit.splits import SplitConfig, map_splits
@@ -91,7 +91,8 @@ def build_map_index(
     """
     from retrieval.pairs import database_indices
 
-    split = split or SplitConfig()
+    # Every training image goes into the database, even when training thinned them.
+    split = replace(split or SplitConfig(), train_every=1)
     splits = map_splits(map_stack.traversals, np.ones(len(map_stack), dtype=bool), split)
     train = splits.train
     db = train[database_indices(map_stack.xy[train], spacing_m, map_stack.traversals[train])]

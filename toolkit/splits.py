@@ -21,10 +21,15 @@ class SplitConfig:
     test_traversals: int = param(1, "last traversals of the map session held out for testing")
     val_fraction: float = param(0.1, "fraction of the training traversals' images for validation")
     seed: int = param(0, "seed of the validation draw")
+    train_every: int = param(
+        1, "keep every k-th training image (consecutive scans 2 m apart are near duplicates)"
+    )
 
     def __post_init__(self) -> None:
         if self.test_traversals < 0:
             raise ValueError("test_traversals must be >= 0")
+        if self.train_every < 1:
+            raise ValueError(f"train_every must be >= 1, got {self.train_every}")
         if not 0.0 < self.val_fraction < 1.0:
             raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
 
@@ -56,7 +61,7 @@ def map_splits(traversals: np.ndarray, valid: np.ndarray, config: SplitConfig) -
     rng = np.random.default_rng(config.seed)
     n_val = max(1, round(config.val_fraction * len(pool)))
     val = np.sort(rng.choice(pool, size=n_val, replace=False))
-    train = np.setdiff1d(pool, val)
+    train = np.setdiff1d(pool, val)[:: config.train_every]
     if len(train) == 0:
         raise DatasetError("no training images left after the validation/test splits")
     return Splits(train, val, np.flatnonzero(is_test & valid))
