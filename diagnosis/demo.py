@@ -60,6 +60,7 @@ NCLT_PAIRS = ("2012-01-22:2012-03-31", "2012-03-31:2012-08-04", "2012-08-04:2012
 class DemoConfig:
     size: str = param("small", "synthetic world size: tiny, small, full")
     seed: int = param(0, "seed of the world and of every model")
+    data: str = param("", "an existing simulated world to use instead of simulating one")
     device: Literal["auto", "cpu", "cuda"] = param("auto", "auto, cpu or cuda")
     pairs: tuple[str, ...] = param(NCLT_PAIRS, "season pairs MAP:LIVE (seed 001's WI-SP, ...)")
     classifier_epochs: int = param(6, "classifier training epochs (map season)")
@@ -142,7 +143,8 @@ def run_demo(
 
     config = config or DemoConfig()
     out = Path(out)
-    runs, data = out / "runs", out / "data"
+    runs = out / "runs"
+    data = Path(config.data) if config.data else out / "data"
     stages = Stages()
     write_json(out / "config.json", to_dict(config))
     torch.manual_seed(config.seed)

@@ -263,7 +263,7 @@ def write_demo_report(
     """Figures into ``out/figures`` and the self-contained ``out/report.html``."""
     figs = out / "figures"
     figs.mkdir(parents=True, exist_ok=True)
-    world_png = out / "data" / "sim" / "world.png"
+    world_png = Path(config.data or out / "data") / "sim" / "world.png"
     world = figs / "world.png"
     if world_png.exists():
         shutil.copyfile(world_png, world)
