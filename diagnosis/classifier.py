@@ -34,7 +34,9 @@ class ClassifierConfig:
     )
     width: int = param(32, "small CNN: channels of the first block (doubles per block)")
     norm: Literal["group", "batch"] = param(
-        "group", "small CNN normalisation (group: identical 1- and N-process CPU training)"
+        "batch",
+        "small CNN normalisation: batch trains ~2x faster per epoch and converges in half the "
+        "epochs; group makes N-process CPU training bit-identical to 1 process",
     )
     dropout: float = param(0.3, "dropout before the classifier layers")
     optimizer: Literal["sgd", "adam"] = param("sgd", "optimizer (the papers: SGD)")
@@ -68,7 +70,7 @@ class SmallCNN(nn.Module):
         in_channels: int,
         num_classes: int,
         width: int = 32,
-        norm: str = "group",
+        norm: str = "batch",
         dropout: float = 0.3,
     ) -> None:
         super().__init__()

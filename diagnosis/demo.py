@@ -68,7 +68,7 @@ class DemoConfig:
     finetune_epochs: int = param(2, "classifier epochs on another map season (map update)")
     train_every: int = param(2, "train on every k-th map image (neighbours 2 m apart)")
     live_every: int = param(12, "diagnose every k-th live image in a place class")
-    sweep_every: int = param(24, "MS sweep: every k-th live image")
+    sweep_every: int = param(24, "MS sweep and strategies: every k-th live image")
     windows: int = param(32, "WFM windows per live image")
     mask_side: int = param(50, "WFM window side MS [px] (seed 001's 100 at 256 px)")
     ms_sweep: tuple[int, ...] = param(
@@ -89,8 +89,8 @@ DEMO_PRESETS: dict[str, dict[str, Any]] = {
         "descriptor_epochs": 2,
         "finetune_epochs": 1,
         "train_every": 1,
-        "live_every": 4,
-        "sweep_every": 8,
+        "live_every": 6,
+        "sweep_every": 12,
         "windows": 16,
         "ms_sweep": (25, 50, 75),
         "th_sweep": (8.0, 20.0, 40.0),
@@ -340,11 +340,11 @@ def _sweeps(
         if "data" in pair.truths:
             out["th"][name] = th_sweep(pair.detections[name], pair.truths["data"], config.th_sweep)
     out["strategies"]["classifier"] = strategy_curve(
-        localizers["classifier"], stacks, pair, config.budgets, folder / "classifier",
+        localizers["classifier"], stacks, sub, config.budgets, folder / "classifier",
         fusion=config.fusion,
     )  # fmt: skip
     retrieval_dsl = strategy_curve(
-        localizers["retrieval"], stacks, pair, (0.1,), folder / "retrieval",
+        localizers["retrieval"], stacks, sub, (0.1,), folder / "retrieval",
         strategies=("FULL", "RANDOM", DSLConfig().strategy), fusion=config.fusion,
     )  # fmt: skip
     out["strategies"]["retrieval"] = retrieval_dsl

@@ -19,9 +19,11 @@ def classifier(stacks: Path, run: Path) -> None:
     train_classifier(stacks, run, config, progress=False)
 
 
-#: No dropout: its masks are drawn per process, the one thing that would differ.
+#: No dropout (its masks are drawn per process) and group norm (batch statistics are per
+#: process; CPU has no SyncBatchNorm): the two things that would differ.
 TINY_CLASSIFIER = {
     "width": 8,
+    "norm": "group",
     "dropout": 0.0,
     "augment": {"mask_sides": [8, 16]},
     "train": {"epochs": 2, "batch_size": 16, "device": "cpu", "threads": 1},
