@@ -69,6 +69,7 @@ class DemoConfig:
     train_every: int = param(2, "train on every k-th map image (neighbours 2 m apart)")
     live_every: int = param(12, "diagnose every k-th live image in a place class")
     sweep_every: int = param(24, "MS sweep and strategies: every k-th live image")
+    localize_every: int = param(2, "localization tables: every k-th query image")
     windows: int = param(32, "WFM windows per live image")
     mask_side: int = param(50, "WFM window side MS [px] (seed 001's 100 at 256 px)")
     ms_sweep: tuple[int, ...] = param(
@@ -266,7 +267,11 @@ def _localization(
     progress: bool,
 ) -> dict[str, Any]:
     path = runs / "localization.json"
-    key = {"classifier": str(classifier), "descriptor": str(descriptor)}
+    key = {
+        "classifier": str(classifier),
+        "descriptor": str(descriptor),
+        "every": config.localize_every,
+    }
     if path.exists() and (saved := read_json(path)).get("key") == key:
         return dict(saved["report"])
     index = index_for_session(
@@ -278,7 +283,7 @@ def _localization(
         classifier=classifier,
         descriptor=descriptor,
         index=index,
-        config=LocalizeConfig(refine=True, refine_queries=10),
+        config=LocalizeConfig(every=config.localize_every, refine=True, refine_queries=10),
         device=config.device,
         progress=progress,
     )

@@ -57,6 +57,13 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 
+#: The prior is the dataset pose (GPS/odometry grade), so the global step is only for a prior
+#: that is plainly wrong: cross-season change alone brings a right alignment's fitness down
+#: to 0.3-0.6 (on the small synthetic world 107 global attempts above 0.3 never improved on
+#: ICP from the prior, and cost half the truth's time).
+TRUTH_REGISTRATION = RegistrationConfig(global_below_fitness=0.3)
+
+
 @dataclass(frozen=True)
 class GroundTruthConfig:
     """How change ground truth is made (defaults: seeds 000/001 plus the tolerances above)."""
@@ -79,7 +86,7 @@ class GroundTruthConfig:
     radius_m: float = param(6.0, "only map scans within this distance of the live pose [m]")
     crop_margin_m: float = param(5.0, "local map kept within the window half-diagonal + this [m]")
     registration: RegistrationConfig = param(  # noqa: RUF009 (frozen, so sharing one is safe)
-        RegistrationConfig(), "live-to-map registration"
+        TRUTH_REGISTRATION, "live-to-map registration (the dataset pose is the prior)"
     )
 
     def __post_init__(self) -> None:
