@@ -139,7 +139,33 @@ class ClassifierTraining:
             running.update({"loss": loss.item(), "train_top1": acc.item()})
             bar.set_postfix({k: f"{v:.3f}" for k, v in running.means().items()})
         self.scheduler.step()
+        self.recompute_batch_norm(epoch)
         return {**running.means(), "lr": float(self.optimizer.param_groups[0]["lr"])}
+
+    @torch.no_grad()
+    def recompute_batch_norm(self, epoch: int) -> None:
+        """Batch-norm statistics of the final weights over the whole (augmented) training set.
+
+        Why: the running averages trail weights that moved during the epoch; with few steps
+        (a small map) the lag alone collapsed held-out accuracy to chance. One extra forward
+        pass (every rank over every image, so ranks agree) makes the statistics exact.
+        """
+        norms = [m for m in self.model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+        if not norms:
+            return
+        for m in norms:
+            m.reset_running_stats()
+            m.momentum = None  # cumulative average over the pass
+        self.model.train()
+        gen = epoch_generator(self.config.train.seed, epoch, stream=2)
+        n, size = len(self.data.splits.train), self.config.train.batch_size
+        for start in range(0, n, size):
+            index = np.arange(start, min(start + size, n))
+            params = augment.draw(self.config.augment, len(index), *self.shape[1:], gen)
+            x, _ = self.batch(index)
+            self.model(augment.apply(x, params))
+        for m in norms:
+            m.momentum = 0.1
 
     @torch.no_grad()
     def top1(self, indices: np.ndarray) -> float:
