@@ -74,6 +74,19 @@ def plot_change_examples(
     return save(fig, path)
 
 
+def _finish(
+    fig: Figure, ax: Any, xlabel: str, ylabel: str, title: str, path: str | Path | None
+) -> Figure:
+    """The house style of a line plot: labels, small title and legend, light grid; saved."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return save(fig, path)
+
+
 def plot_pr_curves(
     curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
     title: str = "",
@@ -87,15 +100,9 @@ def plot_pr_curves(
         ax.plot(recall, precision, label=label, linewidth=1.4)
     if positive_rate is not None:
         ax.axhline(positive_rate, color="grey", linestyle="--", linewidth=1, label="random")
-    ax.set_xlabel("recall")
-    ax.set_ylabel("precision")
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1.02)
-    ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    return save(fig, path)
+    return _finish(fig, ax, "recall", "precision", title, path)
 
 
 def plot_series(
@@ -115,13 +122,7 @@ def plot_series(
         ax.plot(x, y, marker="o", markersize=3, label=label)
     for label, y in (baseline or {}).items():
         ax.plot(x, y, linestyle="--", color="grey", label=label)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    return save(fig, path)
+    return _finish(fig, ax, xlabel, ylabel, title, path)
 
 
 def plot_curves(
@@ -137,13 +138,7 @@ def plot_curves(
     ax = fig.subplots()
     for label, (x, y) in curves.items():
         ax.plot(x, y, marker="o", markersize=3, label=label)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    return save(fig, path)
+    return _finish(fig, ax, xlabel, ylabel, title, path)
 
 
 def plot_image_grid(
