@@ -20,6 +20,13 @@
   D(F_cand))`` vanishes; the literal form stays selectable.
 * ``L_desc`` (eq. (9)): ``|Z_orig - Z_cand|_1`` per pair, mean over the batch.
 
+* ``lambda_adv = lambda_desc = 0.01``, not the paper's 0.1 (the ``paper`` preset keeps 0.1):
+  at 0.1 the L1 term, which grows with ``sqrt(dim)``, still wins over ``L_self`` on the small
+  world: validation recall@1 at 5 m fell from epoch 1 to 2 (seed-1 world: 0.74 -> 0.53 full,
+  0.75 -> 0.64 ``self+desc``) while ``L_self`` alone rose (0.82 -> 0.96); at 0.01 the full
+  loss tracks it (0.82 -> 0.96). Tuned on the map season's validation split of another world
+  seed, never on query seasons.
+
 ``losses`` names the ablations: ``self`` (``L_self`` only), ``self+desc``, ``full``.
 Everything here is a pure function of tensors; gathering over ranks is the trainer's job.
 """
@@ -55,8 +62,12 @@ class LossConfig:
         "drop negatives within this distance [m] of the anchor (they are true matches for "
         "recall at 5 m); 0 = every other sample is a negative (the paper)",
     )
-    lambda_adv: float = param(0.1, "weight of L_adv (seed 002 IV-C)")
-    lambda_desc: float = param(0.1, "weight of L_desc (seed 002 IV-C)")
+    lambda_adv: float = param(
+        0.01, "weight of L_adv (seed 002 IV-C: 0.1; see the module docstring)"
+    )
+    lambda_desc: float = param(
+        0.01, "weight of L_desc (seed 002 IV-C: 0.1; see the module docstring)"
+    )
     adv_form: Literal["nonsaturating", "saturating"] = param(
         "nonsaturating", "G's adversarial loss: nonsaturating (swapped labels) or saturating"
     )

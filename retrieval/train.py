@@ -114,8 +114,8 @@ class DescriptorTrainConfig:
 
 
 #: Named presets (nested overrides of the defaults). ``paper``: seed 002's choices (VGG16, the
-#: raw-cosine ratio anchored on originals only, every other sample a negative, d_lambda
-#: 0.5 m); ``self`` / ``self+desc``: the loss ablations; ``cpu``: the default network at
+#: raw-cosine ratio anchored on originals only, every other sample a negative, loss weights
+#: 0.1, d_lambda 0.5 m); ``self`` / ``self+desc``: the loss ablations; ``cpu``: the default network at
 #: 5x the paper's learning rate, which converges in the few epochs a CPU affords (on the tiny
 #: world 1e-3 collapsed every descriptor onto one direction within two steps).
 PRESETS: dict[str, dict[str, Any]] = {
@@ -123,7 +123,13 @@ PRESETS: dict[str, dict[str, Any]] = {
     "cpu": {"lr": 1e-4, "lr_step_epochs": 10},
     "paper": {
         "model": {"backbone": "vgg16"},
-        "loss": {"contrastive": "paper", "symmetric": False, "negative_exclusion_m": 0.0},
+        "loss": {
+            "contrastive": "paper",
+            "symmetric": False,
+            "negative_exclusion_m": 0.0,
+            "lambda_adv": 0.1,
+            "lambda_desc": 0.1,
+        },
         "pairs": {"d_lambda_m": 0.5},
     },
     "self": {"loss": {"losses": "self"}},

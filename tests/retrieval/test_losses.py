@@ -135,7 +135,8 @@ def test_descriptor_loss_known_value() -> None:
 @pytest.mark.parametrize(("losses", "expected"), [("self", 1.0), ("self+desc", 1.2), ("full", 1.5)])
 def test_ablations_combine_eq_4(losses: str, expected: float) -> None:
     parts = {"self": torch.tensor(1.0), "desc": torch.tensor(2.0), "adv": torch.tensor(3.0)}
-    total = total_generator_loss(parts, LossConfig(losses=losses))  # type: ignore[arg-type]
+    config = LossConfig(losses=losses, lambda_adv=0.1, lambda_desc=0.1)  # type: ignore[arg-type]
+    total = total_generator_loss(parts, config)
     assert float(total) == pytest.approx(expected)  # 1 + 0.1 * 2 (+ 0.1 * 3)
 
 

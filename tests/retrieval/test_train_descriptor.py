@@ -94,8 +94,11 @@ def test_one_gan_step_changes_g_and_d(stack: ImageStack) -> None:
     logs = task.step(pairs.anchors[:8], pairs.draw(gen)[:8], aug)
     assert set(logs) == {"d", "self", "desc", "adv", "total"}
     assert all(np.isfinite(v) for v in logs.values())
-    # eq. (4): total = L_self + 0.1 L_desc + 0.1 L_adv
-    assert logs["total"] == pytest.approx(logs["self"] + 0.1 * logs["desc"] + 0.1 * logs["adv"])
+    # eq. (4): total = L_self + lambda_desc L_desc + lambda_adv L_adv
+    lam_desc, lam_adv = config.loss.lambda_desc, config.loss.lambda_adv
+    assert logs["total"] == pytest.approx(
+        logs["self"] + lam_desc * logs["desc"] + lam_adv * logs["adv"]
+    )
     assert any(not torch.equal(g0[k], v) for k, v in task.g.state_dict().items())
     assert any(not torch.equal(d0[k], v) for k, v in task.d.state_dict().items())
 
