@@ -47,6 +47,7 @@ from diagnosis.wfm import WFMConfig
 from retrieval.train import descriptor_config, train_descriptor
 from toolkit.config import from_dict, param, replace, to_dict
 from toolkit.io import read_json, write_json
+from toolkit.metrics import agreement
 from toolkit.preprocess import PreprocessResult, preprocess
 from toolkit.training import TrainConfig
 
@@ -210,6 +211,11 @@ def run_demo(
             "sweeps", partial(_sweeps, stacks, localizers, pair, folder, config, progress)
         )
     comparison = _comparison(pairs)
+    truth_agreement = {
+        p.name: agreement(p.truths["data"], p.truths["exact"])
+        for p in pairs
+        if {"data", "exact"} <= set(p.truths)
+    }
     multimap = (
         stages.run("multi-map", lambda: _multimap(stacks, clf.best_path, runs, config, progress))
         if config.multimap
@@ -221,6 +227,7 @@ def run_demo(
         "pairs": {p.name: p.scores for p in pairs},
         "sweeps": sweeps,
         "comparison": comparison,
+        "truth_agreement": truth_agreement,
         "multimap": multimap,
         "seconds": stages.seconds,
     }

@@ -315,8 +315,31 @@ def write_demo_report(
         Section("Precision-recall (cell level)", figures=pr_figs),
         Section(
             "Registration-based truth",
+            text=[
+                "Changed cells of the registration-based truth against the exact truth, pooled "
+                "over the images whose registration passed the fitness check; chance: random "
+                "flags at the same rate. Then the diagnosis scored on the registration truth."
+            ],
             tables=[
-                Table(RESULTS_HEADER, results_rows(metrics, "data"), "scored on registration truth")
+                Table(
+                    ["pair", "images", "rejected", "precision", "recall", "F1", "chance F1"],
+                    [
+                        [
+                            pair,
+                            str(int(a["images"])),
+                            str(int(a["images_rejected"])),
+                            _f(a["precision"]),
+                            _f(a["recall"]),
+                            _f(a["f1"]),
+                            _f(a["chance_f1"]),
+                        ]
+                        for pair, a in metrics.get("truth_agreement", {}).items()
+                    ],
+                    "registration truth vs exact truth",
+                ),
+                Table(
+                    RESULTS_HEADER, results_rows(metrics, "data"), "scored on registration truth"
+                ),
             ],
         ),
         Section(

@@ -40,6 +40,8 @@ def test_demo_writes_report_metrics_and_figures(demo: Path) -> None:
             assert 0 < s["cell"]["positive_rate"] < 1 and s["cell"]["map"] > 0
             assert "data" in pair[localizer]
     assert metrics["multimap"]["maps"] == ["2012-01-22", "2012-03-31", "2012-08-04", "2012-11-17"]
+    for a in metrics["truth_agreement"].values():  # registration truth vs exact truth
+        assert a["images"] > 0 and a["f1"] > 2 * a["chance_f1"]
     assert (demo / "config.json").exists()
     assert len(list((demo / "figures").glob("*.png"))) >= 10
     assert "WI->SP" in summary_text(metrics)
