@@ -310,6 +310,6 @@ def render_scores(title: str, scores: dict[str, Any]) -> str:
         p = scores["point"]
         lines.append(
             f"  points: changed found {p['changed_found']:.3f}, static kept "
-            f"{p['static_kept']:.3f} (flagging {p['flagged_fraction']:.3f} of cells)"
+            f"{p['static_kept']:.3f} (flagging {p['flagged_fraction']:.3f} of occupied cells)"
         )
     return "\n".join(lines)

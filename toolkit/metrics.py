@@ -329,8 +329,9 @@ class PointScores:
     """Point-level figures (LiDAR map-cleaning benchmarks' preservation / rejection rates).
 
     ``changed_found``: changed points whose cell is flagged / changed points; ``static_kept``:
-    static points whose cell is not flagged / static points; random flags of the same
-    ``flagged_fraction`` of cells reach about ``flagged_fraction`` and ``1 - flagged_fraction``.
+    static points whose cell is not flagged / static points. Only cells holding points are
+    flagged; random flags of the same ``flagged_fraction`` of those cells reach about
+    ``flagged_fraction`` and ``1 - flagged_fraction``.
     """
 
     changed_found: float
@@ -342,19 +343,25 @@ class PointScores:
 
 
 def truth_flag_rates(truths: Sequence[CellTruth]) -> np.ndarray:
-    """float ``[B]``: each truth's changed cells / all its cells (for ``flag_rates``)."""
-    return np.array([t.changed.mean() for t in truths])
+    """float ``[B]``: each truth's changed cells / its occupied cells (for ``flag_rates``)."""
+    return np.array([t.changed.sum() / max(int(t.occupied.sum()), 1) for t in truths])
 
 
 def _flags(
-    flat: np.ndarray, threshold: float | None, rate: float | None
+    flat: np.ndarray, occupied: np.ndarray, threshold: float | None, rate: float | None
 ) -> tuple[np.ndarray, float]:
-    """Flagged cells of one flattened map and the threshold that flags them."""
+    """Flagged occupied cells of one flattened map and the threshold that flags them.
+
+    Only cells holding points can be flagged: flags on empty cells find no point, and a rate
+    over all cells would flag a tiny blob (changed cells are ~0.2% of a BEV window's cells).
+    """
     if threshold is not None:
-        return flat > threshold, float(threshold)
-    k = round((rate or 0.0) * flat.size)
+        return (flat > threshold) & occupied, float(threshold)
+    candidates = np.flatnonzero(occupied)
+    k = round((rate or 0.0) * len(candidates))
     flags = np.zeros(flat.size, dtype=bool)
-    flags[np.argsort(-flat, kind="stable")[:k]] = True  # ties: the lower pixel index first
+    order = np.argsort(-flat[candidates], kind="stable")  # ties: the lower pixel index first
+    flags[candidates[order[:k]]] = True
     return flags, float(flat[flags].min()) if k else float("inf")
 
 
@@ -375,8 +382,9 @@ def point_level(
         scans: the ``B`` live scans; point_labels_changed: bool ``[N_b]`` per scan.
         bev: the images' BEV config (window, band, offset); points levelled as the images were.
         threshold: flag cells scoring above it; or
-        flag_rates: ``[B]`` fraction of each map's cells to flag, highest scores first (ties
-            by pixel index); ``truth_flag_rates(truths)`` flags as many as the truth has.
+        flag_rates: ``[B]`` fraction of each map's occupied cells (holding a band point) to
+            flag, highest scores first (ties by pixel index); ``truth_flag_rates(truths)``
+            flags the truth's share of changed among occupied cells.
     """
     maps = _check_maps(change_maps, len(scans))
     if (threshold is None) == (flag_rates is None):
@@ -390,19 +398,22 @@ def point_level(
         None if flag_rates is None else np.broadcast_to(np.asarray(flag_rates, float), len(scans))
     )
     cell_m = bev.resolution_m if h == bev.size else bev.size * bev.resolution_m / h
-    found = changed = kept = static = flagged_cells = 0
+    found = changed = kept = static = flagged_cells = occupied_cells = 0
     thresholds = np.zeros(len(scans))
     for b, scan in enumerate(scans):
-        rate = None if rates is None else float(rates[b])
-        flags, thresholds[b] = _flags(maps[b].ravel(), threshold, rate)
-        flagged_cells += int(flags.sum())
         labels = np.asarray(point_labels_changed[b], dtype=bool)
         if labels.shape != (len(scan.points),):
             raise ValueError(f"scan {b}: {labels.shape} labels for {len(scan.points)} points")
         points = level_points(scan.points, scan.pose) if gravity_align else scan.points
         band = in_band(points, bev)
         rows, cols, inside = cell_indices(points[band, :2], h, cell_m)
-        hit = flags.reshape(h, w)[rows[inside], cols[inside]]
+        pixel = rows[inside] * w + cols[inside]
+        occupied = np.bincount(pixel, minlength=h * w) > 0
+        rate = None if rates is None else float(rates[b])
+        flags, thresholds[b] = _flags(maps[b].ravel(), occupied, threshold, rate)
+        flagged_cells += int(flags.sum())
+        occupied_cells += int(occupied.sum())
+        hit = flags[pixel]
         is_changed = labels[band][inside]
         found += int((hit & is_changed).sum())
         changed += int(is_changed.sum())
@@ -413,7 +424,7 @@ def point_level(
         static_kept=kept / static if static else float("nan"),
         changed_points=changed,
         static_points=static,
-        flagged_fraction=flagged_cells / maps.size,
+        flagged_fraction=flagged_cells / occupied_cells if occupied_cells else float("nan"),
         thresholds=thresholds,
     )
 
