@@ -153,6 +153,7 @@ class ClassifierTraining:
         norms = [m for m in self.model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
         if not norms:
             return
+        momenta = [m.momentum for m in norms]
         for m in norms:
             m.reset_running_stats()
             m.momentum = None  # cumulative average over the pass
@@ -164,8 +165,8 @@ class ClassifierTraining:
             params = augment.draw(self.config.augment, len(index), *self.shape[1:], gen)
             x, _ = self.batch(index)
             self.model(augment.apply(x, params))
-        for m in norms:
-            m.momentum = 0.1
+        for m, momentum in zip(norms, momenta):
+            m.momentum = momentum
 
     @torch.no_grad()
     def top1(self, indices: np.ndarray) -> float:
