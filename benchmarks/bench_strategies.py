@@ -16,11 +16,10 @@ from pathlib import Path
 
 from diagnosis.classifier import ClassifierConfig, ClassifierLocalizer
 from diagnosis.detect import LiveConfig, live_indices
-from diagnosis.experiments import PairResult, strategy_curve
+from diagnosis.experiments import PairResult, plot_strategy_curves, strategy_curve
 from diagnosis.scoring import truths_for
 from diagnosis.train_classifier import train_classifier
 from toolkit.config import replace
-from toolkit.plotting import plot_curves
 from toolkit.preprocess import preprocess
 from toolkit.sim import simulate
 from toolkit.training import TrainConfig
@@ -58,16 +57,7 @@ def main() -> None:
         print(f"{name:<22}{cells}")
     print("cell mAP (fraction of FULL's); FULL uses every candidate")
     path = args.world / "strategies.png"
-    plot_curves(
-        {
-            n: ([r["queries"] for r in rows], [r["cell_map"] for r in rows])
-            for n, rows in curves.items()
-        },
-        xlabel="queries made",
-        ylabel="cell mAP (exact truth)",
-        title=f"{pair.name}: relevance feedback",
-        path=path,
-    )
+    plot_strategy_curves(curves, f"{pair.name}: relevance feedback", path)
     print(f"figure: {path}")
 
 

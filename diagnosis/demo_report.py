@@ -8,10 +8,10 @@ from typing import Any
 
 import numpy as np
 
-from diagnosis.experiments import PairResult, season_label
+from diagnosis.experiments import PairResult, plot_strategy_curves, season_label
 from toolkit.groundtruth import CellTruth
 from toolkit.metrics import oracle_scores, precision_recall_curve, resample
-from toolkit.plotting import plot_change_examples, plot_curves, plot_pr_curves, plot_series
+from toolkit.plotting import plot_change_examples, plot_pr_curves, plot_series
 from toolkit.preprocess import PreprocessResult
 from toolkit.report import Report, Section, Table, write_report
 
@@ -162,17 +162,8 @@ def _sweep_figures(metrics: dict[str, Any], figs: Path) -> list[Path]:
         if not curves:
             continue
         path = figs / f"strategies_{pair.replace('->', '-')}.png"
-        plot_curves(
-            {
-                name: ([r["queries"] for r in rows], [r["cell_map"] for r in rows])
-                for name, rows in curves.items()
-            },
-            xlabel="queries made",
-            ylabel="cell mAP (exact truth)",
-            title=f"{pair}: relevance feedback, classifier (seed 000 Fig. 7)",
-            path=path,
-        )
-        out.append(path)
+        title = f"{pair}: relevance feedback, classifier (seed 000 Fig. 7)"
+        out.append(plot_strategy_curves(curves, title, path))
     return out
 
 

@@ -246,6 +246,25 @@ def strategy_curve(
     return curves
 
 
+def plot_strategy_curves(
+    curves: Mapping[str, Sequence[Mapping[str, float]]], title: str, path: str | Path
+) -> Path:
+    """Queries made vs cell mAP per strategy (seed 000 Fig. 7), from :func:`strategy_curve`."""
+    from toolkit.plotting import plot_curves
+
+    plot_curves(
+        {
+            name: ([r["queries"] for r in rows], [r["cell_map"] for r in rows])
+            for name, rows in curves.items()
+        },
+        xlabel="queries made",
+        ylabel="cell mAP (exact truth)",
+        title=title,
+        path=path,
+    )
+    return Path(path)
+
+
 def default_detect_config(
     every: int, windows: int, side: int, fusion: Any = None, wfm: WFMConfig | None = None
 ) -> DetectConfig:
@@ -264,6 +283,7 @@ __all__ = [
     "diagnose_pair",
     "ms_sweep",
     "pair_name",
+    "plot_strategy_curves",
     "season_label",
     "strategy_curve",
     "th_sweep",
