@@ -1,15 +1,15 @@
 # Two commands on a fresh machine: `make demo` (set up, then the main job) and `make test`
 # (set up, then lint, type check and the test suite). Set-up runs once; it reruns when
-# pyproject.toml or scripts/setup.sh change.
+# pyproject.toml, requirements.lock or scripts/setup.sh change.
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.mapdiag-installed
 DEMO_OUT ?= runs/demo
 PYTEST_ARGS ?= -n 2
 
-.PHONY: setup demo demo-quick test lint bench clean
+.PHONY: setup demo demo-quick test lint bench lock clean
 
-$(STAMP): pyproject.toml scripts/setup.sh
+$(STAMP): pyproject.toml requirements.lock scripts/setup.sh
 	bash scripts/setup.sh $(VENV)
 	touch $(STAMP)
 
@@ -28,6 +28,10 @@ lint: $(STAMP)
 
 test: lint
 	$(BIN)/pytest $(PYTEST_ARGS)
+
+# Newest versions the ranges allow, into requirements.lock (then run make test, commit both).
+lock:
+	bash scripts/lock.sh
 
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done

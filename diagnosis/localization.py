@@ -132,7 +132,11 @@ def classifier_accuracy(
     targets = qs.stack.places[qs.indices]
     out = localize(localizer, images, targets)
     far = boundary_distance(qs.stack.xy[qs.indices], localizer.place_table.config) > boundary_m
-    far_acc = localize(localizer, images[far], targets[far]) if far.any() else {"top1": np.nan}
+    far_acc = (
+        localize(localizer, images[torch.from_numpy(far)], targets[far])
+        if far.any()
+        else {"top1": np.nan}
+    )
     return {**out, "top1_far": far_acc["top1"], "n_far": float(far.sum())}
 
 

@@ -137,7 +137,11 @@ def test_changed_cells_hand_made() -> None:
     ) == [(6, 6)]
 
 
-grids = hnp.arrays(np.float32, (12, 12), elements=st.sampled_from([0.0, 0.1, 0.3, 0.55, 0.9]))
+grids = hnp.arrays(
+    np.float32,
+    (12, 12),
+    elements=st.sampled_from([float(np.float32(v)) for v in (0.0, 0.1, 0.3, 0.55, 0.9)]),
+)
 
 
 @settings(max_examples=40, deadline=None)

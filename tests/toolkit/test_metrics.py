@@ -402,7 +402,11 @@ def test_agreement_hand_made() -> None:
         agreement([d, d], [e])
 
 
-heights = hnp.arrays(np.float32, (10, 10), elements=st.sampled_from([0.0, 0.15, 0.4, 0.6, 1.0]))
+heights = hnp.arrays(
+    np.float32,
+    (10, 10),
+    elements=st.sampled_from([float(np.float32(v)) for v in (0.0, 0.15, 0.4, 0.6, 1.0)]),
+)
 
 
 @settings(max_examples=40, deadline=None)
