@@ -39,21 +39,46 @@ class DatasetInfo:
     sessions: list[SessionInfo]
 
     def render(self) -> str:
-        lines = [
+        """The table ``mapdiag info`` prints: each column as wide as its widest cell, so long
+        session names and large numbers never run into each other."""
+        head = (
             f"{self.root}  (format {self.format}, {len(self.sessions)} session(s), "
-            f"{self.cell_m:g} m place cells, >= {self.min_images} images per place)",
-            f"{'session':<14}{'scans':>7}{'trav':>6}{'hours':>7}{'km':>7}"
-            f"{'cells':>7}{'places':>8}{'skipped':>9}  extent x / y [m]",
-        ]
+            f"{self.cell_m:g} m place cells, >= {self.min_images} images per place)"
+        )
+        titles = ["session", "scans", "trav", "hours", "km", "cells", "places", "skipped"]
+        rows = []
         for s in self.sessions:
             x0, x1, y0, y1 = s.extent_m
-            lines.append(
-                f"{s.name:<14}{s.scans:>7}{s.traversals:>6}{s.duration_s / 3600:>7.2f}"
-                f"{s.path_m / 1000:>7.2f}{s.cells:>7}{s.places:>8}{s.skipped:>9}  "
-                f"[{x0:.0f}, {x1:.0f}] / [{y0:.0f}, {y1:.0f}]"
+            rows.append(
+                [
+                    s.name,
+                    str(s.scans),
+                    str(s.traversals),
+                    f"{s.duration_s / 3600:.2f}",
+                    f"{s.path_m / 1000:.2f}",
+                    str(s.cells),
+                    str(s.places),
+                    str(s.skipped),
+                    f"[{x0:.0f}, {x1:.0f}] / [{y0:.0f}, {y1:.0f}]",
+                ]
             )
+        # the usual widths, widened where a cell needs it (two spaces at least between cells)
+        least = (14, 7, 6, 7, 7, 7, 8, 9)
+        widths = [
+            max(w, 2 + len(t), *(2 + len(r[k]) for r in rows))
+            for k, (t, w) in enumerate(zip(titles, least))
+        ]
+
+        def line(cells: list[str]) -> str:
+            first = f"{cells[0]:<{widths[0]}}"
+            rest = "".join(f"{c:>{w}}" for c, w in zip(cells[1:8], widths[1:]))
+            return f"{first}{rest}  {cells[8]}"
+
+        lines = [head, line([*titles, "extent x / y [m]"])]
+        for s, row in zip(self.sessions, rows):
+            lines.append(line(row))
             if s.skips.total:
-                lines.append(f"{'':<14}{s.skips.summary()}")
+                lines.append(f"{'':<{widths[0]}}{s.skips.summary()}")
         return "\n".join(lines)
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.errors import ScanError
+from toolkit.errors import DatasetError, ScanError
 from toolkit.geometry import transform_points, yaw_of
 
 log = logging.getLogger(__name__)
@@ -25,6 +25,33 @@ log = logging.getLogger(__name__)
 PointLoader = Callable[[Path], np.ndarray]
 #: Loads per-point object ids (simulator truth) for one file, or returns None.
 LabelLoader = Callable[[Path], "np.ndarray | None"]
+#: Largest ``|x|``, ``|y|``, ``|z|`` of a pose (metres) any reader accepts: 10,000 km holds
+#: every UTM coordinate (northings < 10,000 km, as MulRan's global frame uses) and every
+#: earth-centred one (< 6,400 km); a pose further out is a unit or parsing error (a pose of
+#: 1e9 m used to be accepted and garbled ``mapdiag info``).
+MAX_POSITION_M = 1e7
+
+
+def far_positions(positions: np.ndarray) -> np.ndarray:
+    """Indices of the rows of ``positions`` (``[K, 3]`` metres) beyond :data:`MAX_POSITION_M`
+    (NaN rows are not among them: readers treat those as missing poses)."""
+    positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    with np.errstate(invalid="ignore"):
+        return np.flatnonzero((np.abs(positions) > MAX_POSITION_M).any(axis=1))
+
+
+def position_error(
+    positions: np.ndarray, far: np.ndarray, where: Sequence[object] | np.ndarray, label: str = "row"
+) -> str:
+    """What is wrong with the far rows ``far`` of ``positions``: ``where[k]`` names row ``k``
+    (a line number, a file) after ``label``; the first one is quoted, the count given."""
+    k = int(far[0])
+    x, y, z = (float(v) for v in np.asarray(positions, dtype=np.float64).reshape(-1, 3)[k])
+    more = f" (and {len(far) - 1} more)" if len(far) > 1 else ""
+    return (
+        f"{label} {where[k]}{more}: pose position x, y, z = {x:.6g}, {y:.6g}, {z:.6g} m is "
+        f"beyond {MAX_POSITION_M:.0e} m (10,000 km) of the origin: not a pose in metres"
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -135,6 +162,7 @@ class Session:
             )
         if poses.shape[1:] != (4, 4):
             raise ValueError(f"session {name}: poses must be [S, 4, 4], got {poses.shape}")
+        check_poses(name, paths, poses)
         self.name = name
         self.format = format
         self.root = root
@@ -222,6 +250,24 @@ class Session:
         )
         sub.traversals = self.traversals[idx]
         return sub
+
+
+def check_poses(name: str, paths: Sequence[Path], poses: np.ndarray) -> None:
+    """Refuse a session pose that is not finite or is beyond :data:`MAX_POSITION_M`.
+
+    Readers leave out scans without a pose and check positions where they read them (naming
+    the line); this is the last guard, for every reader alike, naming the scan.
+    """
+    finite = np.isfinite(poses).all(axis=(1, 2))
+    if not finite.all():
+        k = int(np.flatnonzero(~finite)[0])
+        raise DatasetError(
+            f"session {name}: the pose of scan {paths[k]} has NaN or infinite values"
+        )
+    far = far_positions(poses[:, :3, 3])
+    if len(far):
+        why = position_error(poses[:, :3, 3], far, [str(p) for p in paths], "scan")
+        raise DatasetError(f"session {name}: {why}")
 
 
 def leave_out(

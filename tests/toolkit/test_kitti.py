@@ -233,7 +233,7 @@ class TestTrChoice:
 
     def test_sequence_03_needs_an_explicit_choice(self, tmp_path: Path) -> None:
         write_sequence(tmp_path, "03", calib=None)
-        with pytest.raises(DatasetError, match=r"calib.txt: not found .* pass tr='00-02'"):
+        with pytest.raises(DatasetError, match=r"calib.txt: not found .*library: tr='00-02'"):
             open_session("kitti", tmp_path, "03")
         assert len(open_session("kitti", tmp_path, "03", tr="00-02")) == 3
         with pytest.raises(DatasetError, match="calib.txt: not found"):

@@ -174,7 +174,7 @@ class TestOpenPcd:
         self.write(tmp_path, (0,))
         (tmp_path / "alidarPose.csv").rename(tmp_path / "gps_pose.txt")
         (tmp_path / "odom_pose.csv").write_text("")
-        with pytest.raises(DatasetError, match=r"several pose files .*pass pose_file="):
+        with pytest.raises(DatasetError, match=r"several pose files .*library: pose_file="):
             open_session("pcd", tmp_path, "scans")
 
     def test_index_from_order_and_duplicates(self, tmp_path: Path) -> None:

@@ -14,8 +14,19 @@ from pathlib import Path
 from typing import Any
 
 from toolkit.datasets import kitti, mulran, nclt, pcd
+from toolkit.datasets.simstate import check_simulation_finished, simulation_state
 from toolkit.errors import ConfigError, DatasetError
 from toolkit.scan import Session
+
+__all__ = [
+    "READERS",
+    "Reader",
+    "check_simulation_finished",
+    "detect_format",
+    "list_sessions",
+    "open_session",
+    "simulation_state",
+]
 
 
 @dataclass(frozen=True)
@@ -62,6 +73,7 @@ def _check_root(root: Path) -> None:
         raise DatasetError(f"{root}: does not exist")
     if not root.is_dir():
         raise DatasetError(f"{root}: not a folder (a dataset root is a folder of sessions)")
+    check_simulation_finished(root)  # a world whose simulator was killed is not a dataset
 
 
 def _check_format(format: str) -> Reader:
@@ -75,7 +87,8 @@ def open_session(format: str, root: str | Path, name: str, **options: Any) -> Se
 
     Raises:
         ConfigError: unknown format or an option the reader does not take (valid ones listed).
-        DatasetError: the files are missing or unusable (the message names them).
+        DatasetError: the files are missing or unusable (the message names them), or ``root``
+            is a simulated world whose simulation was interrupted.
     """
     reader = _check_format(format)
     params = inspect.signature(reader.open).parameters

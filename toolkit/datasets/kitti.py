@@ -41,7 +41,7 @@ import numpy as np
 
 from toolkit.errors import ConfigError, DatasetError, ScanError
 from toolkit.geometry import invert
-from toolkit.scan import Session, leave_out
+from toolkit.scan import Session, far_positions, leave_out, position_error
 
 log = logging.getLogger(__name__)
 
@@ -95,7 +95,12 @@ def read_bin(path: Path | str) -> np.ndarray:
 def read_number_rows(path: Path) -> list[list[float]]:
     """Rows of numbers of a text file; comma or space separated, trailing commas and blank lines
     allowed (pose files of KITTI, BALM and friends differ only in these)."""
-    rows = []
+    return read_numbered_rows(path)[0]
+
+
+def read_numbered_rows(path: Path) -> tuple[list[list[float]], list[int]]:
+    """:func:`read_number_rows` and the 1-based line number of each row (for messages)."""
+    rows, numbers = [], []
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
@@ -108,7 +113,8 @@ def read_number_rows(path: Path) -> list[list[float]]:
             rows.append([float(f) for f in fields])
         except ValueError as exc:
             raise DatasetError(f"{path}: line {lineno} is not a row of numbers: {exc}") from exc
-    return rows
+        numbers.append(lineno)
+    return rows, numbers
 
 
 def read_pose_table(path: Path | str) -> tuple[np.ndarray, np.ndarray | None]:
@@ -119,10 +125,11 @@ def read_pose_table(path: Path | str) -> tuple[np.ndarray, np.ndarray | None]:
         poses as stored (no frame change). A line with a NaN or infinite value gives an
         all-NaN pose (and time): that frame has no pose, the others keep theirs.
     Raises:
-        DatasetError: unreadable, ragged or wrong column count.
+        DatasetError: unreadable, ragged or wrong column count, or a position beyond
+            ``MAX_POSITION_M`` (naming the line).
     """
     path = Path(path)
-    rows = read_number_rows(path)
+    rows, line_of = read_numbered_rows(path)
     if not rows:
         raise DatasetError(f"{path}: pose file has no rows")
     widths = {len(r) for r in rows}
@@ -138,6 +145,9 @@ def read_pose_table(path: Path | str) -> tuple[np.ndarray, np.ndarray | None]:
     poses = np.tile(np.eye(4), (len(table), 1, 1))
     poses[:, :3, :] = table[:, -12:].reshape(-1, 3, 4)
     poses[bad] = np.nan
+    far = far_positions(poses[:, :3, 3])
+    if len(far):
+        raise DatasetError(f"{path}: {position_error(poses[:, :3, 3], far, line_of, 'line')}")
     return poses, times
 
 
@@ -198,12 +208,13 @@ def find_pose_file(root: Path, seq_dir: Path, name: str, pose_file: str | Path |
         return globbed[0]
     if len(globbed) > 1:
         raise DatasetError(
-            f"{seq_dir}: several pose files {[g.name for g in globbed]}; pass pose_file="
+            f"{seq_dir}: several pose files {[g.name for g in globbed]}; rename the right one "
+            "poses.txt (found first) or move the others away (library: pose_file=FILE)"
         )
     raise DatasetError(
         f"{seq_dir}: no KITTI pose file (looked for {', '.join(str(p) for p in looked)} and "
-        f"{seq_dir}/*poses*.txt); pass pose_file=..., or without_poses=True for identity poses "
-        "(descriptor/speed work only)"
+        f"{seq_dir}/*poses*.txt); put the sequence's poses at {looked[0]} (library: "
+        "pose_file=FILE, or without_poses=True for identity poses, descriptor/speed work only)"
     )
 
 
@@ -232,7 +243,9 @@ def resolve_tr(seq_dir: Path, name: str, tr: str) -> np.ndarray:
             return tr_matrix(TR_SEQ_00_02 if seq <= 2 else TR_SEQ_04_12)
     raise DatasetError(
         f"{calib}: not found and the Tr preset cannot be inferred from sequence name {name!r}; "
-        "pass tr='00-02' or tr='04-12' (or tr='identity' for poses already in the LiDAR frame)"
+        "copy the sequence's calib.txt (its 'Tr:' line) there, or name the folder after its "
+        "KITTI sequence (00-02, 04-12) (library: tr='00-02' or tr='04-12', or tr='identity' "
+        "for poses already in the LiDAR frame)"
     )
 
 

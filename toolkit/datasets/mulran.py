@@ -32,6 +32,12 @@ from pathlib import Path
 import numpy as np
 
 from toolkit.datasets.kitti import read_bin
+from toolkit.datasets.tables import (
+    check_far,
+    drop_repeated_stamps,
+    load_table,
+    read_lines,
+)
 from toolkit.errors import DatasetError
 from toolkit.geometry import pose_from_xyz_rpy
 from toolkit.scan import Session, leave_out
@@ -56,29 +62,35 @@ def read_global_pose(path: Path | str) -> tuple[np.ndarray, np.ndarray]:
     Returns:
         ``(stamps_ns int64 [K] sorted, T_world_base float64 [K, 4, 4])``. The stamp column is
         parsed as an integer: ns since 1970 exceed float64's exact range.
-        Rows with a NaN or infinite value are dropped (a scan near them has no pose).
+        Rows with a NaN or infinite value are dropped (a scan near them has no pose); a row
+        repeating the row of the same stamp exactly is dropped with a warning.
     Raises:
-        DatasetError: unreadable, not 13 comma-separated columns, or no finite row.
+        DatasetError: unreadable or empty, not 13 comma-separated columns, no finite row, two
+            different poses for one stamp, or a position beyond ``MAX_POSITION_M`` (naming the
+            file and the line).
     """
     path = Path(path)
-    try:
-        stamps = np.loadtxt(path, delimiter=",", usecols=0, dtype=np.int64, ndmin=1)
-        table = np.loadtxt(path, delimiter=",", dtype=np.float64, ndmin=2)
-    except (OSError, ValueError) as exc:
-        raise DatasetError(f"{path}: not a MulRan global_pose.csv (ns, 12 numbers): {exc}") from exc
-    if table.shape[1] != 13 or len(table) == 0:
+    what = "MulRan global_pose.csv (ns, 12 numbers)"
+    lines = read_lines(path, what)
+    table = load_table(path, lines, 13, what, ndmin=2)
+    if table.shape[1] != 13:
         raise DatasetError(
             f"{path}: expected rows of 13 comma-separated values (ns + 3x4 pose), "
             f"got shape {table.shape}"
         )
-    finite = np.isfinite(table).all(axis=1)
-    if not finite.any():
+    stamps = load_table(path, lines, 13, what, dtype=np.int64, usecols=0, ndmin=1)
+    rows = np.flatnonzero(np.isfinite(table).all(axis=1))
+    if len(rows) == 0:
         raise DatasetError(f"{path}: every line has NaN or infinite values")
-    stamps, table = stamps[finite], table[finite]
+    stamps, table = stamps[rows], table[rows]
+    check_far(path, table[:, [4, 8, 12]], rows, lines)
+    order = np.argsort(stamps, kind="stable")
+    stamps, table, rows = stamps[order], table[order], rows[order]
+    keep = drop_repeated_stamps(path, stamps, table[:, 1:], rows, lines, "ns")
+    stamps, table = stamps[keep], table[keep]
     poses = np.tile(np.eye(4), (len(table), 1, 1))
     poses[:, :3, :] = table[:, 1:].reshape(-1, 3, 4)
-    order = np.argsort(stamps, kind="stable")
-    return stamps[order], poses[order]
+    return stamps, poses
 
 
 def nearest(stamps: np.ndarray, query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -145,15 +157,20 @@ def open_mulran(
     stamps_ns = np.asarray([int(f.stem) for f in files], dtype=np.int64)
 
     pose_path = root / name / (pose_file if pose_file is not None else POSE_FILE)
+    if not pose_path.is_file() and pose_file is not None:
+        raise DatasetError(f"{pose_path}: pose_file={str(pose_file)!r} not found")
     if not pose_path.is_file():
-        raise DatasetError(f"{pose_path}: MulRan pose file not found (pass pose_file=...)")
+        raise DatasetError(
+            f"{pose_path}: MulRan pose file not found; put the sequence's {POSE_FILE} in "
+            f"{root / name} (library: pose_file=FILE)"
+        )
     pose_ns, T_world_base = read_global_pose(pose_path)
     idx, gap_ns = nearest(pose_ns, stamps_ns)
     reasons = [
         None
         if g <= max_pose_gap_s * 1e9
-        else f"nearest pose in {pose_path.name} is {g / 1e9:.3f} s away (max_pose_gap_s="
-        f"{max_pose_gap_s})"
+        else f"nearest pose in {pose_path.name} is {g / 1e9:.3f} s away (more than "
+        f"{max_pose_gap_s} s; library option max_pose_gap_s)"
         for g in gap_ns
     ]
     keep, skipped = leave_out(files, reasons, strict, name)

@@ -27,6 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
+from toolkit.datasets.simstate import check_simulation_finished
+from toolkit.datasets.tables import (
+    check_far,
+    drop_repeated_stamps,
+    load_table,
+    read_lines,
+)
 from toolkit.errors import DatasetError, ScanError
 from toolkit.geometry import interpolate_poses, pose_from_xyz_rpy, transform_points
 from toolkit.scan import Session, leave_out
@@ -157,22 +164,33 @@ def groundtruth_path(root: Path, date: str) -> Path:
 
 
 def read_groundtruth(path: Path | str) -> tuple[np.ndarray, np.ndarray]:
-    """``(utime int64 [K], T_ned_body float64 [K, 4, 4])``; rows with NaN are dropped."""
+    """``(utime int64 [K], T_ned_body float64 [K, 4, 4])``, sorted by utime.
+
+    Rows with a NaN value are dropped (NCLT's own files start with one); a row repeating the
+    row of the same utime exactly is dropped with a warning.
+
+    Raises:
+        DatasetError: unreadable or empty, a line that is not 7 numbers, no finite row, two
+            different poses for one utime, or a position beyond ``MAX_POSITION_M`` (each
+            naming the file and the line).
+    """
     path = Path(path)
-    try:
-        table = np.loadtxt(path, delimiter=",", ndmin=2, dtype=np.float64)
-    except ValueError as exc:
-        raise DatasetError(
-            f"{path}: not a ground-truth CSV (utime,x,y,z,roll,pitch,yaw): {exc}"
-        ) from exc
+    what = "ground-truth CSV (utime,x,y,z,roll,pitch,yaw)"
+    lines = read_lines(path, what)
+    table = load_table(path, lines, 7, what, ndmin=2)
     if table.shape[1] != 7:
         raise DatasetError(
             f"{path}: expected 7 columns (utime,x,y,z,roll,pitch,yaw), got {table.shape[1]}"
         )
-    table = table[np.isfinite(table).all(axis=1)]
+    rows = np.flatnonzero(np.isfinite(table).all(axis=1))
+    table = table[rows]
     if len(table) == 0:
-        raise DatasetError(f"{path}: no valid ground-truth rows")
-    table = table[np.argsort(table[:, 0], kind="stable")]
+        raise DatasetError(f"{path}: no valid ground-truth rows (every line has NaN values)")
+    check_far(path, table[:, 1:4], rows, lines)
+    order = np.argsort(table[:, 0], kind="stable")
+    table, rows = table[order], rows[order]
+    keep = drop_repeated_stamps(path, table[:, 0], table[:, 1:], rows, lines, "us")
+    table = table[keep]
     poses = pose_from_xyz_rpy(*table[:, 1:].T)
     return table[:, 0].astype(np.int64), poses
 
@@ -230,6 +248,7 @@ def open_nclt(
         T_body_velodyne: override of the Velodyne-to-body calibration (4x4).
     """
     root = Path(root)
+    check_simulation_finished(root)
     scan_dir = root / name / "velodyne_sync"
     if not scan_dir.is_dir():
         found = list_sessions(root)

@@ -44,9 +44,9 @@ from typing import Literal
 
 import numpy as np
 
-from toolkit.datasets.kitti import read_number_rows
+from toolkit.datasets.kitti import read_numbered_rows
 from toolkit.errors import ConfigError, DatasetError, ScanError
-from toolkit.scan import Session, leave_out, validate_points
+from toolkit.scan import Session, far_positions, leave_out, position_error, validate_points
 
 log = logging.getLogger(__name__)
 
@@ -101,7 +101,8 @@ def cloud_index(path: Path) -> int:
     if not digits:
         raise DatasetError(
             f"{path}: no number in the file name to pair it with a pose row "
-            "(rename the files or pass index_from='order')"
+            "(rename the files so each name ends in its pose row; library: index_from='order' "
+            "pairs the files with the rows in name order)"
         )
     return int(digits[-1])
 
@@ -130,10 +131,11 @@ def read_pose_file(path: Path | str) -> tuple[np.ndarray, np.ndarray | None]:
         A pose with a NaN or infinite value is all NaN (that scan has no pose).
     Raises:
         DatasetError: ragged rows, an unknown width, a 4-line file whose line count is not a
-            multiple of 4, or a bad last row.
+            multiple of 4, a bad last row, or a position beyond ``MAX_POSITION_M`` (naming
+            the line).
     """
     path = Path(path)
-    rows = read_number_rows(path)
+    rows, line_of = read_numbered_rows(path)
     widths = sorted({len(r) for r in rows})
     if len(widths) != 1 or widths[0] not in (4, 12, 13, 16):
         raise DatasetError(
@@ -155,6 +157,12 @@ def read_pose_file(path: Path | str) -> tuple[np.ndarray, np.ndarray | None]:
         bad |= ~np.isfinite(times)
         times[bad] = np.nan
     poses[bad] = np.nan
+    far = far_positions(poses[:, :3, 3])
+    if len(far):
+        # the line holding the translation: row 0 of a 4x4 block, or the pose's own line
+        where = line_of[::4] if width == 4 else line_of
+        label = "line" if width != 4 else "4x4 pose starting at line"
+        raise DatasetError(f"{path}: {position_error(poses[:, :3, 3], far, where, label)}")
     return poses, times
 
 
@@ -181,12 +189,13 @@ def find_pose_file(root: Path, name: str, pose_file: str | Path | None) -> Path:
             return globbed[0]
         if len(globbed) > 1:
             raise DatasetError(
-                f"{folder}: several pose files {[g.name for g in globbed]}; pass pose_file="
+                f"{folder}: several pose files {[g.name for g in globbed]}; rename the right one "
+                "poses.txt (found first) or move the others away (library: pose_file=FILE)"
             )
     raise DatasetError(
         f"{root / name}: no pose file (looked for {names} and *pose*.txt|csv in {root / name} "
-        f"and {root}); pass pose_file=..., or without_poses=True for identity poses "
-        "(descriptor/speed work only)"
+        f"and {root}); put the session's poses at {root / name / 'poses.txt'} (library: "
+        "pose_file=FILE, or without_poses=True for identity poses, descriptor/speed work only)"
     )
 
 
@@ -241,7 +250,8 @@ def open_pcd(
         if len(dup):
             raise DatasetError(
                 f"{files[dup[0]]} and {files[dup[0] + 1].name} pair with the same pose row "
-                f"{rows[dup[0]]}; pass index_from='order'"
+                f"{rows[dup[0]]}; rename one of them (library: index_from='order' pairs the files "
+                "with the rows in name order)"
             )
     else:
         rows = np.arange(len(files), dtype=np.int64)
