@@ -20,12 +20,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--checkpoint", type=Path, required=True,
         help="classifier: the base or the map's classifier; retrieval: the descriptor",
     )  # fmt: skip
-    parser.add_argument("--index", type=Path, help="retrieval: the map's database (default: built)")
+    parser.add_argument(
+        "--index", type=Path,
+        help="retrieval: the map session's database, made with --checkpoint (default: built)",
+    )  # fmt: skip
     parser.add_argument(
         "--other-classifier", type=Path, action="append", default=[],
         help="a classifier of another map (repeat): multi-map evidence for the diagnosis",
     )  # fmt: skip
-    parser.add_argument("--detection", type=Path, help="change maps of the new season (evidence)")
+    parser.add_argument(
+        "--detection", type=Path,
+        help="`mapdiag detect` folder of the new season on these stacks (evidence)",
+    )  # fmt: skip
     parser.add_argument("--out", type=Path, required=True, help="run folder to write")
     parser.add_argument("--eval-traversals", type=int, help="last traversals held out (default 1)")
     parser.add_argument("--overwrite", action="store_true", help="replace another run in --out")
@@ -40,7 +46,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from diagnosis.classifier import ClassifierLocalizer
-    from diagnosis.detect import Detection
     from diagnosis.update.classifier import ClassifierUpdateConfig
     from diagnosis.update.pipeline import UpdateConfig, update_map
     from diagnosis.update.retrieval import IndexUpdateConfig
@@ -70,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
         config=config,
         index=args.index,
         others=others,
-        detection=Detection.load(args.detection) if args.detection else None,
+        detection=args.detection,
         overwrite=args.overwrite,
         device=args.device,
         progress=not args.no_progress,

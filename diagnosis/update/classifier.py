@@ -34,6 +34,7 @@ from diagnosis.update.head import HeadTraining, body_features, split_head
 from toolkit.checkpoint import CheckpointError, read_header
 from toolkit.config import from_dict, param, replace, to_dict
 from toolkit.preprocess import PreprocessResult
+from toolkit.runfolder import fingerprint
 from toolkit.splits import Splits, map_splits
 from toolkit.training import (
     FitResult,
@@ -198,7 +199,8 @@ class ClassifierUpdater:
         """Fine-tune on the replay + ``selected`` (int ``[S]`` stack indices of ``new_session``).
 
         Returns the fit result; ``last_path`` is the updated localizer. An interrupted
-        update resumes from ``run_dir``; a finished one is not redone.
+        update resumes from ``run_dir``; a finished one of the same images is not redone, and
+        one of another selection or stack is replaced.
         """
         set_seed(self.config.seed)
         tuned = self.tuned_config()
@@ -219,6 +221,10 @@ class ClassifierUpdater:
                 "base": str(self.checkpoint.resolve()),
                 "new_session": new_session,
                 "selected": len(selected),
+                # which images, of which stack: another selection (or a rebuilt stack) is
+                # another run, never resumed from this one's checkpoint
+                "selected_sha256": fingerprint(np.asarray(selected, dtype=np.int64).tolist()),
+                "new_stack": self.stacks.stacks[new_session].content,
                 "replay": len(self.replay),
                 "config": to_dict(self.config),
             },
@@ -241,5 +247,6 @@ class ClassifierUpdater:
             header=header,
             dist=init_distributed(process_device(tuned.train)),
             resume=True,
+            overwrite="stale",  # run_dir is the update's own: another selection replaces it
             progress=progress,
         )

@@ -10,6 +10,11 @@ the updated localizer (``classifier/last.safetensors`` or ``index/``) and ``metr
 it is a run folder (:func:`toolkit.runfolder.open_run`: locked, keyed by the configuration and
 the checkpoint's content, committed last), so an interrupted update reads as incomplete and
 a folder that holds an update of another configuration is refused unless ``overwrite``.
+Its inputs are checked against the seasons they claim (a detection of another season or of
+other stacks, a database not of the map session, of another descriptor or of another map
+stack: refused by name, :mod:`diagnosis.update.inputs`), and the run records their content
+ids (the stacks, the detection, the database, the other maps' classifiers): an input
+rewritten at the same path makes the result stale, so the rerun recomputes it.
 """
 
 from __future__ import annotations
@@ -20,12 +25,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from diagnosis.detect import Detection
+from diagnosis.detect import Detection, localizer_identity
 from diagnosis.localizer import Localizer
 from diagnosis.maps import classifier_for_session, index_for_session, load_localizer
 from diagnosis.update.classifier import ClassifierUpdateConfig, ClassifierUpdater
 from diagnosis.update.evaluate import localized, metric_name
 from diagnosis.update.halves import split_halves
+from diagnosis.update.inputs import (
+    check_detection,
+    check_index,
+    detection_identity,
+    index_identity,
+    stacks_identity,
+)
 from diagnosis.update.place_evidence import place_evidence
 from diagnosis.update.retrieval import IndexUpdateConfig, update_retrieval
 from diagnosis.update.selection import SelectConfig, select_images
@@ -108,7 +120,7 @@ def update_map(
     config: UpdateConfig | None = None,
     index: str | Path | None = None,
     others: Mapping[str, Localizer] | None = None,
-    detection: Detection | None = None,
+    detection: Detection | str | Path | None = None,
     overwrite: bool = False,
     device: str = "auto",
     progress: bool = False,
@@ -118,8 +130,11 @@ def update_map(
     Args:
         localizer: which localizer to update; ``checkpoint`` its classifier or descriptor.
         map_session: the map to update; new_session: the new season (driven twice or more).
-        index: retrieval: the map's database (default: built for ``map_session``).
-        others, detection: extra evidence for the diagnosis (:func:`place_evidence`).
+        index: retrieval: the map's database (default: built for ``map_session``); refused
+            unless it is of ``map_session``'s stack, made with ``checkpoint``.
+        others, detection: extra evidence for the diagnosis (:func:`place_evidence`);
+            ``detection`` a ``mapdiag detect`` folder (or one in memory) of ``new_session``'s
+            stack against ``map_session``: another one is refused.
     """
     config = config or UpdateConfig()
     stacks = stacks if isinstance(stacks, PreprocessResult) else open_stacks(stacks)
@@ -130,26 +145,53 @@ def update_map(
         raise ConfigError("--map and --new name the same session")
     split_halves(stacks.stacks[new_session], config.eval_traversals)  # refuses one traversal
     out = Path(out)
+    checkpoint_sha256 = file_digest(checkpoint)
+    detection_dir = None
+    if detection is not None and not isinstance(detection, Detection):
+        detection_dir = Path(detection)
+        detection = Detection.load(detection_dir)
+    if detection is not None:
+        check_detection(detection, stacks, map_session, new_session, detection_dir)
+    database = Path(index) if index and localizer == "retrieval" else None
+    if database is not None:
+        check_index(database, stacks, map_session, new_session, checkpoint_sha256, checkpoint)
     resolved = {
         "config": to_dict(config),
         "localizer": localizer,
         "checkpoint": str(Path(checkpoint).resolve()),
-        "checkpoint_sha256": file_digest(checkpoint),
+        "checkpoint_sha256": checkpoint_sha256,
         "index": str(Path(index).resolve()) if index else None,
         "map_session": map_session,
         "new_session": new_session,
         "stacks": str(stacks.out.resolve()),
         "others": sorted(others or {}),
-        "detection": detection.meta.get("live_stack") if detection is not None else None,
+        "detection": (
+            str(detection_dir.resolve())
+            if detection_dir is not None
+            else ("in memory" if detection is not None else None)
+        ),
     }
+    # What the inputs hold: rewritten at the same paths, they make the result stale.
+    inputs = {
+        "stacks": stacks_identity(stacks),
+        "detection": (
+            detection_identity(detection, detection_dir) if detection is not None else None
+        ),
+        "index": index_identity(database) if database is not None else None,
+        "others": {name: localizer_identity(loc) for name, loc in sorted((others or {}).items())},
+    }
+    reads = [stacks.out, Path(checkpoint)]
+    reads += [p for p in (detection_dir, database) if p is not None]
     target = out / ("classifier/last.safetensors" if localizer == "classifier" else "index")
-    with open_run(out, UPDATE_KIND, resolved, overwrite=overwrite) as run:
+    with open_run(
+        out, UPDATE_KIND, resolved, inputs=inputs, overwrite=overwrite, reads=reads
+    ) as run:
         if run.done:
             return UpdateResult(out, dict(read_json(out / "metrics.json")), target)
         run.begin()
         write_json(out / "config.json", resolved)
-        metrics = _update(stacks, localizer, checkpoint, map_session, new_session, config, index,
-                          others, detection, out, target, device, progress)  # fmt: skip
+        metrics = _update(stacks, localizer, checkpoint, map_session, new_session, config,
+                          database, others, detection, out, target, device, progress)  # fmt: skip
         run.commit(files=["config.json", "selection.json", "metrics.json"])
     return UpdateResult(out, metrics, target)
 
@@ -193,8 +235,10 @@ def _update(
     radius = sel_cfg.evidence.radius_m
     before = localized(loc, stack, halves.evaluate, radius)
     if isinstance(loc, RetrievalLocalizer):
+        # the map stack the database was made from, for a later update of this one
+        made_from = {"map_stack": stacks.stacks[map_session].content}
         updated: Localizer = update_retrieval(
-            loc, stack, selection.indices, target, config.database
+            loc, stack, selection.indices, target, config.database, record=made_from
         )
     else:
         fit = ClassifierUpdater(stacks, source, config.classifier).update(

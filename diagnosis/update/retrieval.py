@@ -9,8 +9,10 @@ was). The index keeps its calibrated temperature, ``k`` and margin.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -39,11 +41,13 @@ def updated_index(
     config: IndexUpdateConfig | None = None,
     *,
     vectors: np.ndarray | None = None,
+    record: Mapping[str, Any] | None = None,
 ) -> DescriptorIndex:
     """``index`` plus the new images ``selected`` of ``stack`` (descriptors ``[S, dim]``).
 
     Args:
         vectors: the index's own descriptors if already read (:meth:`DescriptorIndex.vectors`).
+        record: more of the header's ``update`` record (what the map was made from).
     """
     config = config or IndexUpdateConfig()
     selected = np.asarray(selected, dtype=np.int64)
@@ -70,6 +74,7 @@ def updated_index(
                 "new_session": stack.session,
                 "added": len(selected),
                 "dropped": int((~keep).sum()),
+                **(record or {}),
             },
         },
     )
@@ -85,12 +90,14 @@ def update_retrieval(
     *,
     vectors: np.ndarray | None = None,
     descriptors: np.ndarray | None = None,
+    record: Mapping[str, Any] | None = None,
 ) -> RetrievalLocalizer:
     """The retrieval localizer over the updated database (saved to ``out`` when given).
 
     Args:
         descriptors: ``[N, dim]`` of every image of ``stack`` if already embedded (the
             experiment embeds the update half once for all selections).
+        record: more of the header's ``update`` record (:func:`updated_index`).
     """
     selected = np.asarray(selected, dtype=np.int64)
     z = (
@@ -98,7 +105,9 @@ def update_retrieval(
         if descriptors is not None
         else embed_stack_images(localizer.embed, stack, selected, batch_size=localizer.batch_size)
     )
-    index = updated_index(localizer.index, z, stack, selected, config, vectors=vectors)
+    index = updated_index(
+        localizer.index, z, stack, selected, config, vectors=vectors, record=record
+    )
     if out is not None:
         index.save(out)
     return RetrievalLocalizer(
