@@ -169,11 +169,20 @@ class Stages:
 
 
 def _pairs(config: DemoConfig, sessions: list[str]) -> list[tuple[str, str]]:
+    """The (map, live) season pairs of ``config.pairs``; a pair naming a session the stacks
+    do not hold, or one session twice (nothing changed), is refused, never dropped."""
     out = []
     for spec in config.pairs:
         a, _, b = spec.partition(":")
-        if a in sessions and b in sessions:
-            out.append((a, b))
+        unknown = [name for name in (a, b) if name not in sessions]
+        if unknown:
+            raise ConfigError(
+                f"--pairs {spec}: no session {unknown[0]!r} in the data; its sessions are "
+                f"{', '.join(sessions)}"
+            )
+        if a == b:
+            raise ConfigError(f"--pairs {spec}: the map and live seasons are one session")
+        out.append((a, b))
     return out
 
 
