@@ -112,7 +112,7 @@ def build_map_index(
         "margin": margin,
         "target_entropy_nat": target_entropy_nat,
     }
-    with open_run(out, INDEX_KIND, key, overwrite=overwrite, legacy=("header.json",)) as run:
+    with open_run(out, INDEX_KIND, key, overwrite=overwrite, reads=[map_stack.path]) as run:
         if run.done:
             log.info("%s: up to date, skipped", out)
             return _reopen(Path(out))

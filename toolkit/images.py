@@ -42,10 +42,9 @@ from scipy.spatial.transform import Rotation
 
 from toolkit.config import param, to_dict
 from toolkit.errors import DatasetError
-from toolkit.io import atomic_path, write_json
+from toolkit.io import atomic_path, open_npy_memmap, write_json
 from toolkit.runfolder import listing_digest, open_run
 from toolkit.stacks import (
-    LEGACY_FILES,
     STACK_KIND,
     STACK_VERSION,
     ImageStack,
@@ -244,7 +243,7 @@ def read_image_folder(
     source = {"session": session or folder.name, **_fingerprint(folder, poses, rows.names)}
     with open_run(
         out, STACK_KIND, stack_key(params), inputs=source, overwrite=overwrite,
-        legacy=LEGACY_FILES,
+        reads=[folder, poses],
     ) as run:  # fmt: skip
         if run.done:
             log.info("%s: up to date, skipped", out)
@@ -282,7 +281,7 @@ def _write_images(
                 continue
             if images is None:
                 shape = (len(rows.names), *image.shape)
-                images = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=shape)
+                images = open_npy_memmap(tmp, np.uint8, shape)
             if image.shape != images.shape[1:]:
                 size = f"{image.shape[1]} x {image.shape[2]}"
                 first = f"{images.shape[2]} x {images.shape[3]}"

@@ -34,8 +34,6 @@ from toolkit.stacks import STACK_VERSION, ImageStack, build_stack, is_up_to_date
 log = logging.getLogger(__name__)
 
 PREPROCESS_KIND = "preprocess output"
-#: A preprocess folder from before manifests holds these; it is rebuilt in place, not refused.
-LEGACY_FILES = ("config.json", "places.csv")
 
 #: Sensor-origin height above ground per format where the dataset documents it (KITTI:
 #: HDL-64E 1.73 m, KITTI setup page). Others are estimated from the clouds.
@@ -176,9 +174,9 @@ def preprocess(
         "places": to_dict(config.places),
     }
     info = {"data": str(data.resolve()), "format": format, "preprocess": to_dict(config)}
-    with open_run(
-        out, PREPROCESS_KIND, key, overwrite=overwrite, legacy=LEGACY_FILES
-    ) as run:  # fmt: skip
+    # The dataset's own folders (the default output, <data>/stacks, is mapdiag's).
+    inputs = [p for p in data.iterdir() if p.name != "stacks"] if data.is_dir() else [data]
+    with open_run(out, PREPROCESS_KIND, key, overwrite=overwrite, reads=inputs) as run:
         params = stack_params(bev, config.gravity_align, config.preset)
         if run.done and _all_fresh(run, opened, params):
             log.info("%s: up to date, skipped", out)

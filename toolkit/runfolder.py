@@ -20,11 +20,17 @@ and every reader checks it with :func:`read_manifest`. What that gives every kin
   :data:`HASH_LIMIT` bytes), after everything else. Readers refuse an incomplete folder (its
   writer was killed or is still running) and a *mixed* one (a listed file changed or went
   missing since the commit), by name.
-* **Never silently replaced.** A folder holding a result of another key (or another kind, or
-  files mapdiag did not write) is refused with :class:`ConfigError` naming the first field
-  that differs and both values, unless ``overwrite``. ``overwrite=True`` empties the folder and
-  starts afresh; ``overwrite="stale"`` (for pipelines whose own folder already guards the
-  user's results, e.g. the demo) keeps a result of the same key and replaces any other.
+* **Never silently replaced.** A folder holding a result of another key (or another kind) is
+  refused with :class:`ConfigError` naming the first field that differs and both values,
+  unless ``overwrite``. ``overwrite=True`` removes what the manifest says mapdiag wrote (and
+  says what) and starts afresh; ``overwrite="stale"`` (for pipelines whose own folder already
+  guards the user's results, e.g. the demo) keeps a result of the same key and replaces any
+  other. An interrupted run that wrote nothing but its manifest (a check failed after it
+  began) is no result: any configuration may start there.
+* **Only its own.** mapdiag deletes or overwrites only what it wrote, known by its manifest;
+  a folder holding files without one is refused even with ``overwrite`` (it is the user's),
+  and so is an output folder that is, holds or sits inside one of the run's inputs
+  (``reads``), before anything is written.
 * **No debris.** Temp files a killed writer left (``toolkit.io`` names them) are removed when
   the next writer takes the lock.
 """
@@ -37,7 +43,7 @@ import json
 import logging
 import shutil
 from collections.abc import Iterable, Iterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
@@ -120,6 +126,52 @@ def _entries(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.name != LOCK and not is_temp(p))
 
 
+def check_apart(out: str | Path, reads: Iterable[str | Path], flag: str = "the output") -> None:
+    """Refuse an output folder that is, holds or sits inside one of the inputs ``reads``.
+
+    Writing there would mix results into a user's data, and replacing them (``--overwrite``)
+    would delete it. Checked before anything is created.
+    """
+    target = Path(out).resolve()
+    for read in reads:
+        source = Path(read).resolve()
+        if target == source:
+            how = "is"
+        elif source in target.parents:
+            how = "is inside"
+        elif target in source.parents:
+            how = "holds"
+        else:
+            continue
+        raise ConfigError(
+            f"{out}: {flag} {how} the input {read}; write the result to a folder of its own"
+        )
+
+
+def _foreign_refusal(folder: Path, kind: str, entries: list[Path]) -> ConfigError:
+    shown = ", ".join(p.name for p in entries[:3]) + (", ..." if len(entries) > 3 else "")
+    return ConfigError(
+        f"{folder}: holds files mapdiag did not write ({shown}; no {MANIFEST}), so it is not "
+        f"a {kind} folder of mapdiag's and is left alone (even with --overwrite); write to "
+        "a new or empty folder"
+    )
+
+
+def owned_entries(folder: Path, manifest: Mapping[str, Any]) -> list[Path]:
+    """What in ``folder`` mapdiag wrote, by its manifest: the top-level entries a complete
+    one lists (``entries``, else its files); everything but the lock for an interrupted one
+    (its writer began on an empty folder or on one of its own)."""
+    present = _entries(folder)
+    if "entries" in manifest:
+        names = set(manifest["entries"]) | {MANIFEST}
+    elif not manifest.get("complete"):
+        return present
+    else:  # a manifest from before entries were recorded: its files and nested run folders
+        names = set(manifest.get("files", ())) | {MANIFEST}
+        names |= {p.name for p in present if p.is_dir() and (p / MANIFEST).is_file()}
+    return [p for p in present if p.name in names]
+
+
 def _file_record(path: Path) -> dict[str, Any]:
     size = path.stat().st_size
     record: dict[str, Any] = {"size": size}
@@ -166,6 +218,25 @@ def read_manifest(folder: str | Path, kind: str, hint: str = "") -> dict[str, An
     return manifest
 
 
+def record_entry(folder: str | Path, name: str) -> None:
+    """Add ``name`` (a file or folder mapdiag just wrote into the complete run folder
+    ``folder``, e.g. the scores ``score`` adds to a detection) to what its manifest says
+    mapdiag owns, so that replacing the folder removes it too. No manifest: nothing to do."""
+    from filelock import FileLock
+
+    folder = Path(folder)
+    path = folder / MANIFEST
+    if not path.is_file():
+        return
+    with FileLock(str(folder / LOCK), is_singleton=True):
+        manifest = dict(read_json(path))
+        entries = manifest.get("entries")
+        if entries is None or name in entries:
+            return  # an older manifest owns its folder's files already
+        manifest["entries"] = sorted([*entries, name])
+        write_json(path, manifest)
+
+
 def content_id(folder: str | Path, kind: str) -> str:
     """What identifies a complete folder's content: its key and its files, hashed."""
     return str(read_manifest(folder, kind)["content"])
@@ -187,6 +258,9 @@ class Run:
     done: bool
     inputs: dict[str, Any] | None = None
     begun: bool = False
+    #: Top-level names found beside a committed result that its manifest does not list
+    #: (a user's additions): never listed as ours, never removed.
+    foreign: set[str] = field(default_factory=set)
 
     def begin(self) -> None:
         """Mark the folder incomplete (readers refuse it) before changing any file."""
@@ -203,7 +277,10 @@ class Run:
         names = [n for n in names if n != MANIFEST and (self.folder / n).is_file()]
         records = {n: _file_record(self.folder / n) for n in names}
         content = fingerprint({"key": self.key, "inputs": self.inputs, "files": records})
-        manifest = self._write({"complete": True, "files": records, "content": content, **extra})
+        entries = sorted({p.name for p in _entries(self.folder)} - self.foreign)
+        manifest = self._write(
+            {"complete": True, "files": records, "entries": entries, "content": content, **extra}
+        )
         self.previous, self.done, self.begun = manifest, True, False
         return manifest
 
@@ -220,9 +297,14 @@ def _refusal(folder: Path, kind: str, why: str) -> ConfigError:
     return ConfigError(f"{folder}: {why}; pass --overwrite to replace it, or write elsewhere")
 
 
-def clear(folder: Path) -> None:
-    """Empty a run folder (all but its lock), to start afresh."""
-    for entry in _entries(folder):
+def clear(folder: Path, manifest: Mapping[str, Any], kind: str) -> None:
+    """Remove what mapdiag wrote in ``folder`` (:func:`owned_entries`), saying what; anything
+    else there is left alone."""
+    owned = owned_entries(folder, manifest)
+    if owned:
+        names = ", ".join(p.name for p in owned[:6]) + (", ..." if len(owned) > 6 else "")
+        log.warning("%s: replacing the %s there: removing %s", folder, kind, names)
+    for entry in owned:
         if entry.is_dir() and not entry.is_symlink():
             shutil.rmtree(entry)
         else:
@@ -237,7 +319,7 @@ def open_run(
     *,
     inputs: Mapping[str, Any] | None = None,
     overwrite: Overwrite = False,
-    legacy: Iterable[str] = (),
+    reads: Iterable[str | Path] = (),
 ) -> Iterator[Run]:
     """Lock ``folder``, check what it holds against ``key`` and yield the :class:`Run`.
 
@@ -247,17 +329,23 @@ def open_run(
         inputs: fingerprints of what it is made from, where new inputs should simply
             rebuild it (a stack of a session whose poses changed): another value makes the
             result stale (not ``done``), not refused.
-        overwrite: False refuses a folder of another key; True empties any folder of ours
-            (or writes over a foreign one); "stale" keeps the same key, replaces another.
-        legacy: file names by which a folder of this kind from before manifests is
-            recognised: it is rewritten in place, not refused.
+        overwrite: False refuses a folder of another key; True replaces a folder of ours
+            (never a foreign one); "stale" keeps the same key, replaces another.
+        reads: the run's input folders and files; the output may not be, hold or sit
+            inside any of them (:func:`check_apart`).
     Raises:
-        ConfigError: the folder holds another key or kind, or files mapdiag did not write.
+        ConfigError: the folder holds another key or kind, or files mapdiag did not write,
+            or it overlaps an input.
     """
     from filelock import FileLock, Timeout
 
     folder = Path(folder)
     plain: dict[str, Any] = plain_json(dict(key))
+    check_apart(folder, reads)
+    if not (folder / MANIFEST).is_file():  # refused before a lock file is left in it
+        foreign = _entries(folder)
+        if foreign:
+            raise _foreign_refusal(folder, kind, foreign)
     folder.mkdir(parents=True, exist_ok=True)
     lock = FileLock(str(folder / LOCK), is_singleton=True)
     try:
@@ -268,7 +356,7 @@ def open_run(
     try:
         for stale in remove_temps(folder):
             log.info("removed %s (left by an interrupted writer)", stale)
-        run = _inspect(folder, kind, plain, overwrite, set(legacy))
+        run = _inspect(folder, kind, plain, overwrite)
         run.inputs = None if inputs is None else plain_json(dict(inputs))
         if run.done and run.previous is not None and run.previous.get("inputs") != run.inputs:
             run.done = False
@@ -277,25 +365,27 @@ def open_run(
         lock.release()
 
 
-def _inspect(
-    folder: Path, kind: str, key: dict[str, Any], overwrite: Overwrite, legacy: set[str]
-) -> Run:
+def _inspect(folder: Path, kind: str, key: dict[str, Any], overwrite: Overwrite) -> Run:
     path = folder / MANIFEST
     previous = dict(read_json(path)) if path.is_file() else None
     if previous is None:
         entries = _entries(folder)
-        if entries and not overwrite and not legacy & {p.name for p in entries}:
-            shown = ", ".join(p.name for p in entries[:3])
-            raise _refusal(folder, kind, f"holds files mapdiag did not write ({shown}, ...)")
+        if entries:  # appeared since the check before the lock
+            raise _foreign_refusal(folder, kind, entries)
         return Run(folder, kind, key, None, False)
+    if not previous.get("complete") and [p.name for p in _entries(folder)] == [MANIFEST]:
+        # Begun, then stopped before writing anything (e.g. a check failed): no result.
+        path.unlink()
+        return Run(folder, kind, key, None, False)
+    foreign = {p.name for p in _entries(folder)} - {p.name for p in owned_entries(folder, previous)}
     if overwrite is True:
-        clear(folder)
-        return Run(folder, kind, key, None, False)
+        clear(folder, previous, kind)
+        return Run(folder, kind, key, None, False, foreign=foreign)
     if previous.get("kind") != kind:
         if overwrite != "stale":
             raise _refusal(folder, kind, f"holds a {previous.get('kind')}, not a {kind}")
-        clear(folder)
-        return Run(folder, kind, key, None, False)
+        clear(folder, previous, kind)
+        return Run(folder, kind, key, None, False, foreign=foreign)
     found = key_difference(previous.get("key"), key)
     if found:
         if overwrite != "stale":
@@ -303,7 +393,7 @@ def _inspect(
             what = f"holds {state or 'a '}{kind} of a different configuration"
             raise _refusal(folder, kind, f"{what} ({describe_difference(found)})")
         log.info("%s: replacing a %s of another key (%s)", folder, kind, found[0])
-        clear(folder)
-        return Run(folder, kind, key, None, False)
+        clear(folder, previous, kind)
+        return Run(folder, kind, key, None, False, foreign=foreign)
     done = bool(previous.get("complete")) and _mismatch(folder, previous.get("files", {})) is None
-    return Run(folder, kind, key, previous, done)
+    return Run(folder, kind, key, previous, done, foreign=foreign)

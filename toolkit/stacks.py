@@ -35,7 +35,7 @@ from toolkit.config import from_dict, to_dict
 from toolkit.errors import DatasetError, ScanError
 from toolkit.geometry import rpy_to_matrix, yaw_of
 from toolkit.inputs import places_record
-from toolkit.io import atomic_path, read_json, write_json, write_text
+from toolkit.io import atomic_path, open_npy_memmap, read_json, write_json, write_text
 from toolkit.places import PlaceTable
 from toolkit.runfolder import Overwrite, listing_digest, open_run, read_manifest
 from toolkit.scan import Scan, Session, SkipReport
@@ -44,8 +44,6 @@ log = logging.getLogger(__name__)
 
 STACK_VERSION = 2
 STACK_KIND = "image stack"
-#: A stack folder from before manifests holds these; it is rebuilt in place, not refused.
-LEGACY_FILES = ("meta.json",)
 TABLE_FIELDS = ("index", "scan_index", "stamp", "traversal", "x", "y", "z", "yaw", "place")
 
 
@@ -281,7 +279,7 @@ def build_stack(
     source = session_fingerprint(session)
     with open_run(
         out_dir, STACK_KIND, stack_key(params), inputs=source, overwrite=overwrite,
-        legacy=LEGACY_FILES,
+        reads=sorted({Path(p).parent for p in session.paths}),
     ) as run:  # fmt: skip
         fixed = _fixed_scans(out_dir, session) if run.done else []
         if run.done and not fixed:
@@ -308,9 +306,7 @@ def _write_stack(
 
     kept: list[int] = []
     with atomic_path(out_dir / "images.npy", suffix=".npy") as tmp:
-        images = np.lib.format.open_memmap(
-            tmp, mode="w+", dtype=np.uint8, shape=(len(session), 1, bev.size, bev.size)
-        )
+        images = open_npy_memmap(tmp, np.uint8, (len(session), 1, bev.size, bev.size))
         bar = tqdm(total=len(session), desc=f"preprocess {session.name}", disable=not progress)
         for i, scan in session.iter_indexed():
             images[len(kept), 0] = quantise(scan_image(scan, bev, gravity_align))

@@ -19,6 +19,7 @@ from toolkit.runfolder import (
     key_difference,
     open_run,
     read_manifest,
+    record_entry,
 )
 
 KEY = {"config": {"windows": 8, "mode": "keep"}, "inputs": {"stack": "abc"}}
@@ -66,6 +67,7 @@ class TestWriters:
         folder = tmp_path / "d"
         write(folder, KEY)
         write_json(folder / "scores_exact.json", {"map": 0.5})  # what `score` adds later
+        record_entry(folder, "scores_exact.json")
         other = {**KEY, "config": {"windows": 16, "mode": "keep"}}
         with pytest.raises(ConfigError, match=r"d: holds a detection of a different configuration "
                            r"\(config.windows 8 there, 16 asked\); pass --overwrite"):  # fmt: skip

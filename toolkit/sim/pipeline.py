@@ -2,8 +2,10 @@
 
 ``simulate(out, size, seed)`` writes real NCLT layout under ``out`` (read it back with
 ``toolkit.datasets.open_session("nclt", out, date)``) plus the exact truth under ``out/sim``.
-It skips the work when ``out`` already holds a complete world of the same configuration (the
-marker ``sim/complete.json`` is written last), like every pipeline step of mapdiag.
+``out`` is a run folder (:mod:`toolkit.runfolder`, kind "simulated world"): the work is skipped
+when it already holds a complete world of the same configuration (``sim/complete.json`` is
+written last, then the manifest), and nothing but the simulator's own outputs is ever removed.
+A folder of data the simulator did not write is refused, even with ``overwrite``.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from toolkit.datasets.nclt import (
 from toolkit.errors import ConfigError, DatasetError
 from toolkit.io import read_json, write_bytes, write_json
 from toolkit.parallel import auto_workers, can_fork
+from toolkit.runfolder import MANIFEST, Overwrite, fingerprint, key_difference, open_run
 from toolkit.sim.config import MAP_SEASON, SEASONS, SimConfig, sim_config
 from toolkit.sim.lidar import single_thread_blas
 from toolkit.sim.objects import DYNAMIC_ID_MIN
@@ -39,6 +42,7 @@ from toolkit.sim.world import ScanReturns, World
 log = logging.getLogger(__name__)
 
 COMPLETE = "complete.json"
+SIM_KIND = "simulated world"
 #: Bumped whenever the same (size, seed, config) would produce different files, so that a
 #: world written by an older simulator is not mistaken for a complete one.
 SIM_VERSION = 3
@@ -228,30 +232,80 @@ def _auto_workers(world: World) -> int:
 
 
 def _completed(out: Path, run: dict[str, Any]) -> dict[str, Any] | None:
-    """The stored summary fields when ``out`` holds the complete world ``run``, else None.
-
-    Raises:
-        ConfigError: ``out`` holds a complete world of another configuration.
-    """
+    """The stored summary fields when ``out`` holds the complete world ``run``, else None."""
     marker = sim_dir(out) / COMPLETE
     if not marker.exists():
         return None
     done = read_json(marker)
-    if done.get("run") == run:
-        try:
-            SimSummary(**{**done["summary"], "out": out})
-        except (KeyError, TypeError):
-            log.warning("%s: unreadable completion marker; simulating again", marker)
-            return None
-        log.info("%s already holds this world; nothing to do", out)
-        return {**done["summary"], "out": out, "skipped": True}
-    if {**done.get("run", {}), "version": SIM_VERSION} == run:
-        log.warning("%s was written by another simulator version; simulating it again", out)
+    if done.get("run") != run:
         return None
-    raise ConfigError(
-        f"{out}: already holds a simulated world of another configuration "
-        f"({sim_dir(out) / 'config.json'}); pass overwrite=True (--overwrite) to replace it"
-    )
+    try:
+        SimSummary(**{**done["summary"], "out": out})
+    except (KeyError, TypeError):
+        log.warning("%s: unreadable completion marker; simulating again", marker)
+        return None
+    log.info("%s already holds this world; nothing to do", out)
+    return {**done["summary"], "out": out, "skipped": True}
+
+
+def _adopt(out: Path) -> None:
+    """Give a world written before run-folder manifests (the simulator's own marker
+    ``sim/config.json``, no manifest) a manifest listing only the simulator's outputs, so
+    nothing else in the folder is ever taken for the simulator's. It is simulated again."""
+    config = sim_dir(out) / "config.json"
+    if (out / MANIFEST).exists() or not config.is_file():
+        return
+    key = read_json(config)
+    entries = sorted({p.relative_to(out).parts[0] for p in _outputs(out) if p.exists()})
+    write_json(
+        out / MANIFEST,
+        {"kind": SIM_KIND, "key": key, "fingerprint": fingerprint(key), "complete": False,
+         "entries": entries},
+    )  # fmt: skip
+
+
+def _replace_mode(out: Path, run: dict[str, Any], overwrite: bool) -> Overwrite:
+    """``overwrite``, or "stale" when ``out`` holds this world from another simulator version
+    (rewritten without being asked: the configuration is the user's, the files are stale)."""
+    path = out / MANIFEST
+    if overwrite or not path.is_file():
+        return overwrite
+    manifest = read_json(path)
+    old = manifest.get("key")
+    if manifest.get("kind") != SIM_KIND or not isinstance(old, dict):
+        return False
+    found = key_difference(old, run)
+    if found is not None and key_difference({**old, "version": SIM_VERSION}, run) is None:
+        log.warning("%s was written by another simulator version; simulating it again", out)
+        return "stale"
+    return False
+
+
+def _write_world(
+    out: Path,
+    size: str,
+    seed: int,
+    cfg: SimConfig,
+    run: dict[str, Any],
+    progress: bool,
+    workers: int | None,
+    render: bool,
+) -> dict[str, Any]:
+    """Every file of the world, ``sim/complete.json`` last; returns the summary's record."""
+    log.info("simulating the %s world, seed %d, into %s: %s", size, seed, out, run["config"])
+    world = World(cfg, seed)
+    write_json(sim_dir(out) / "config.json", run)
+    write_truth(out, world)
+    write_groundtruth_csvs(out, world)
+    n_workers = _auto_workers(world) if workers is None else max(1, int(workers))
+    stats = _scan_all(world, out, progress, n_workers)
+    if render:
+        render_world(world, sim_dir(out) / "world.png")
+    record = summarise(world, out, size, stats).to_dict()
+    for key in ("out", "wall_time_s", "skipped"):
+        record.pop(key)
+    write_json(sim_dir(out) / COMPLETE, {"run": run, "digest": world.digest(), "summary": record})
+    return record
 
 
 def simulate(
@@ -274,7 +328,8 @@ def simulate(
         seed: every random draw derives from it; the same seed gives byte-identical files.
         config: the full configuration (default: the ``size`` preset).
         progress: show a tqdm bar over the scans.
-        overwrite: rewrite even when ``out`` holds a complete world (of any configuration).
+        overwrite: rewrite a world the simulator wrote there, of any configuration (a folder
+            of other data is refused all the same).
         workers: processes for the scans (default: 2 where they can be forked, see
             :func:`toolkit.parallel.can_fork`, and two cores are idle, else 1); outputs never depend on it.
         render: write ``sim/world.png``.
@@ -288,25 +343,15 @@ def simulate(
         raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
     cfg = config if config is not None else sim_config(size)
     run = run_key(size, seed, cfg)
-    if not overwrite:
-        done = _completed(out, run)
+    _adopt(out)
+    with open_run(out, SIM_KIND, run, overwrite=_replace_mode(out, run, overwrite)) as opened:
+        done = _completed(out, run) if opened.done else None
         if done is not None:
             return SimSummary(**{**done, "wall_time_s": time.perf_counter() - started})
-    _clear(out)
-    log.info("simulating the %s world, seed %d, into %s: %s", size, seed, out, run["config"])
-    world = World(cfg, seed)
-    write_json(sim_dir(out) / "config.json", run)
-    write_truth(out, world)
-    write_groundtruth_csvs(out, world)
-    n_workers = _auto_workers(world) if workers is None else max(1, int(workers))
-    stats = _scan_all(world, out, progress, n_workers)
-    if render:
-        render_world(world, sim_dir(out) / "world.png")
-    summary = summarise(world, out, size, stats)
-    record = summary.to_dict()
-    for key in ("out", "wall_time_s", "skipped"):
-        record.pop(key)
-    write_json(sim_dir(out) / COMPLETE, {"run": run, "digest": world.digest(), "summary": record})
+        opened.begin()
+        _clear(out)  # what an interrupted run of this world left
+        record = _write_world(out, size, seed, cfg, run, progress, workers, render)
+        opened.commit(files=[str(p.relative_to(out)) for p in sim_dir(out).iterdir()])
     summary = SimSummary(**{**record, "out": out, "wall_time_s": time.perf_counter() - started})
     log.info(
         "wrote %d scans (%d places) in %.1f s",
