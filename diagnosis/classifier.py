@@ -21,7 +21,7 @@ from torch import nn
 from diagnosis.localizer import check_images
 from toolkit.augment import AugmentConfig
 from toolkit.checkpoint import CheckpointError, load_checkpoint, load_weights_file
-from toolkit.config import from_dict, param
+from toolkit.config import check_fields, from_dict, param
 from toolkit.inputs import header_inputs, places_record
 from toolkit.places import PlaceTable
 from toolkit.runfolder import file_digest
@@ -34,22 +34,27 @@ class ClassifierConfig:
     backbone: Literal["small", "resnet18", "vgg16"] = param(
         "small", "network: small (CPU default), resnet18, vgg16 (the papers')"
     )
-    width: int = param(32, "small CNN: channels of the first block (doubles per block)")
+    width: int = param(32, "small CNN: channels of the first block (doubles per block)", ">= 1")
     norm: Literal["group", "batch"] = param(
         "batch",
         "small CNN normalisation: batch trains ~2x faster per epoch and converges in half the "
         "epochs; group makes N-process CPU training bit-identical to 1 process",
     )
-    dropout: float = param(0.3, "dropout before the classifier layers")
+    dropout: float = param(0.3, "dropout probability before the classifier layers", "[0, 1)")
     optimizer: Literal["sgd", "adam"] = param("sgd", "optimizer (the papers: SGD)")
-    lr: float = param(1e-2, "learning rate (the papers fine-tune pretrained VGG16 at 1e-4)")
-    momentum: float = param(0.9, "SGD momentum (the papers: 0.9)")
-    weight_decay: float = param(5e-4, "L2 weight decay")
-    lr_step_epochs: int = param(0, "halve the learning rate every N epochs (0: cosine decay)")
+    lr: float = param(1e-2, "learning rate (the papers fine-tune pretrained VGG16 at 1e-4)", "> 0")
+    momentum: float = param(0.9, "SGD momentum (the papers: 0.9)", "[0, 1)")
+    weight_decay: float = param(5e-4, "L2 weight decay", ">= 0")
+    lr_step_epochs: int = param(
+        0, "halve the learning rate every N epochs (0: cosine decay)", ">= 0"
+    )
     weights: str | None = param(None, "local weights file to start from (never downloaded)")
     train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=12, batch_size=32))
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     split: SplitConfig = field(default_factory=SplitConfig)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 def _norm(kind: str, channels: int) -> nn.Module:

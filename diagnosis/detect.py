@@ -29,8 +29,8 @@ from diagnosis.engine import localize
 from diagnosis.fusion import query_values
 from diagnosis.localizer import Localizer
 from diagnosis.twin import stack_twins
-from diagnosis.wfm import ChangeMaps, WFMConfig, detect_wfm
-from toolkit.config import param, to_dict
+from diagnosis.wfm import ChangeMaps, WFMConfig, check_image_size, detect_wfm
+from toolkit.config import check_fields, param, to_dict
 from toolkit.errors import ConfigError
 from toolkit.inputs import RecordedModel, check_inputs, stack_inputs
 from toolkit.io import read_json, read_npy, write_json, write_npy
@@ -47,13 +47,12 @@ LEGACY_FILES = ("detection.json",)
 
 @dataclass(frozen=True)
 class LiveConfig:
-    every: int = param(8, "use every k-th live image that lies in a place class")
-    max_images: int = param(0, "cap on the number of live images (0 = no cap)")
-    batch_images: int = param(16, "live images per detector call")
+    every: int = param(8, "use every k-th live image that lies in a place class", ">= 1")
+    max_images: int = param(0, "cap on the number of live images (0 = no cap)", ">= 0")
+    batch_images: int = param(16, "live images per detector call", ">= 1")
 
     def __post_init__(self) -> None:
-        if self.every < 1 or self.batch_images < 1 or self.max_images < 0:
-            raise ValueError("every and batch_images must be >= 1, max_images >= 0")
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -188,6 +187,8 @@ def detect(
             same key; "stale": keep one of the same key).
     """
     config = config or DetectConfig()
+    if config.method == "wfm":
+        check_image_size(config.wfm, *stack.shape[1:])
     dist = dist or Dist()
     ids = live_indices(stack, config.live) if indices is None else np.asarray(indices)
     if len(ids) == 0:

@@ -21,6 +21,7 @@ costs no localizer query). Pixels never queried get the prior (no evidence of ch
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -31,26 +32,63 @@ from diagnosis.engine import QueryResults
 from diagnosis.evidence import Evidence, EvidenceConfig, EvidenceInputs, gather_evidence
 from diagnosis.fusion import FusionConfig, coverage_sums, fuse, mean_fusion
 from diagnosis.localizer import Localizer
-from toolkit.config import param
+from toolkit.config import FieldError, check_fields, param
 from toolkit.errors import ConfigError
 from toolkit.masks import roi_layout
 
 
 @dataclass(frozen=True)
 class DSLConfig:
-    strategy: str = param("RANK>1 CHAIN SPATIAL", "relevance-feedback strategy (see STRATEGIES)")
-    budget: float = param(0.1, "fraction of the M x N RoI candidates to query (seed 000: 10%)")
-    seed: int = param(0, "seed of the strategies' random draws")
+    strategy: str = param(
+        "RANK>1 CHAIN SPATIAL",
+        "relevance-feedback strategy: FULL (every candidate), RANDOM, RANK>1 or RANK>AVG (after "
+        "a success, one more RoI of that image), RANK>1 CHAIN (CHAIN: more while they succeed), "
+        "RANK>1 CHAIN SPATIAL (CHAIN SPATIAL: the nearest RoI next); any case, spaces, dashes "
+        "or underscores",
+    )
+    budget: float = param(
+        0.1, "fraction of the M x N RoI candidates to query (seed 000: 10%)", "(0, 1]"
+    )
+    seed: int = param(0, "seed of the strategies' random draws", ">= 0")
     fusion: FusionConfig = field(default_factory=FusionConfig)
     evidence: EvidenceConfig = field(default_factory=lambda: EvidenceConfig(kind="failure"))
 
     def __post_init__(self) -> None:
-        if self.strategy not in STRATEGIES:
-            raise ValueError(
-                f"unknown strategy {self.strategy!r}; choose from {sorted(STRATEGIES)}"
-            )
-        if not 0.0 < self.budget <= 1.0:
-            raise ValueError(f"budget must be a fraction in (0, 1], got {self.budget}")
+        check_fields(self)
+        object.__setattr__(self, "strategy", strategy_name(self.strategy))
+
+
+#: Short names (the README's, seed 000's figure legends) -> strategy.
+STRATEGY_ALIASES = {"CHAIN": "RANK>1 CHAIN", "CHAIN SPATIAL": "RANK>1 CHAIN SPATIAL"}
+
+
+def strategy_name(text: str) -> str:
+    """The strategy ``text`` names, in any case, words separated by spaces, dashes or
+    underscores (``rank>1-chain``, ``chain_spatial``); :class:`ConfigError` naming the valid
+    ones otherwise."""
+    words = " ".join(re.split(r"[\s_-]+", str(text).strip().upper()))
+    name = STRATEGY_ALIASES.get(words, words)
+    if name not in STRATEGIES:
+        raise FieldError(
+            "DSLConfig", "strategy",
+            f"must be one of {', '.join(STRATEGIES)} (or CHAIN, CHAIN SPATIAL) (got {text!r})",
+        )  # fmt: skip
+    return name
+
+
+def unused_settings(config: DSLConfig) -> dict[str, str]:
+    """The settings ``config`` does not read: dotted field path -> what reads it
+    (``mapdiag detect`` refuses such a flag when it is given)."""
+    unused: dict[str, str] = {}
+    if config.strategy == "FULL":
+        unused["budget"] = unused["seed"] = "every strategy but FULL (which queries every candidate)"
+    if config.evidence.kind != "failure":
+        for name in ("evidence", "rank_fusion", "entropy_policy", "entropy_threshold"):
+            unused[f"fusion.{name}"] = "evidence kind failure"
+    if config.evidence.kind != "twin-features":
+        for name in ("level", "tolerance_m", "region", "twins"):
+            unused[f"evidence.{name}"] = "evidence kind twin-features"
+    return unused
 
 
 @dataclass

@@ -38,31 +38,41 @@ import torch.nn.functional as F
 from diagnosis.engine import QueryResults, run_queries
 from diagnosis.fusion import FusionConfig, fuse, mean_fusion, query_values, region_means
 from diagnosis.localizer import FeatureLocalizer, Localizer
-from toolkit.config import param
+from toolkit.config import FieldError, check_fields, param
 from toolkit.masks import MaskMode
 
 
 @dataclass(frozen=True)
 class EvidenceConfig:
-    kind: str = param("twin-features", "evidence of change (see diagnosis.evidence.EVIDENCE)")
-    level: int = param(0, "twin-features: feature map compared (0 = the localizer's finest)")
+    kind: str = param(
+        "twin-features",
+        "evidence of change: twin-features (the localizer's features against the map's), "
+        "twin-answers (its answers to live and map windows), twin-failure (live minus map "
+        "window failure) or failure (the live window's failure, the seeds')",
+    )
+    level: int = param(
+        0, "twin-features: feature map compared (0 = the localizer's finest)", ">= 0"
+    )
     tolerance_m: float = param(
         1.2,
         "twin-features: a feature matched within this shift is no change [m], in whole feature"
         " cells (none at the cpu preset's 2.4 m level-0 cells; finer images get one or more)",
+        ">= 0",
     )
     region: Literal["all", "occupied"] = param(
         "occupied", "twin-features: a window's value is its mean over all / occupied pixels"
     )
     twins: int = param(
-        5, "twin-features: map images compared, nearest first; a change differs from all"
+        5, "twin-features: map images compared, nearest first; a change differs from all", ">= 1"
     )
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.kind not in EVIDENCE:
-            raise ValueError(f"unknown evidence {self.kind!r}; choose from {sorted(EVIDENCE)}")
-        if self.level < 0 or self.tolerance_m < 0 or self.twins < 1:
-            raise ValueError("evidence level and tolerance_m must be >= 0, twins >= 1")
+            raise FieldError(
+                "EvidenceConfig", "kind",
+                f"must be one of {', '.join(EVIDENCE)} (got {self.kind!r})",
+            )  # fmt: skip
 
     @property
     def needs_twin(self) -> bool:

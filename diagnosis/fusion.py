@@ -33,7 +33,7 @@ from typing import Literal
 import torch
 
 from diagnosis.engine import QueryResults
-from toolkit.config import param
+from toolkit.config import check_fields, param
 from toolkit.masks import MaskMode, check_mode
 
 
@@ -48,7 +48,10 @@ class FusionConfig:
     entropy_policy: Literal["bonus", "ignore", "none"] = param(
         "bonus", "high-entropy queries: count as failure (seed 001), leave out (seed 000)"
     )
-    entropy_threshold: float = param(1.0, "entropy [nats] above which a query is uncertain")
+    entropy_threshold: float = param(1.0, "entropy [nats] above which a query is uncertain", ">= 0")
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 def query_values(

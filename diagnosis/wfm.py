@@ -19,7 +19,8 @@ from diagnosis.engine import QueryResults
 from diagnosis.evidence import EvidenceConfig, EvidenceInputs, gather_evidence
 from diagnosis.fusion import FusionConfig
 from diagnosis.localizer import Localizer
-from toolkit.config import param
+from toolkit.config import FieldError, check_fields, param
+from toolkit.errors import ConfigError
 from toolkit.masks import MaskMode, check_mode, random_windows
 
 #: Mask sides of seed 001's sweep, in pixels of a 256 px image (Fig. 3, Fig. 5).
@@ -28,18 +29,58 @@ PAPER_MASK_SIDES_256 = (50, 100, 120, 150, 200, 220, 250)
 
 @dataclass(frozen=True)
 class WFMConfig:
-    windows: int = param(32, "random windows (queries) per live image")
-    mask_side: int = param(50, "window side MS [px] (seed 001: 100 at 256 px = 50 at 128 px)")
-    mode: str = param("keep", "keep: zero outside the window (narrower FoV); erase: inside")
-    seed: int = param(0, "seed of the windows (per image: seed and image id)")
-    chunk_size: int = param(256, "queries per localizer call")
+    windows: int = param(32, "random windows (queries) per live image", ">= 1")
+    mask_side: int = param(
+        50,
+        "window side MS [px], at most the image side (seed 001: 100 at 256 px = 50 at 128 px); "
+        "twin-features evidence: the windows whose values the region-level scores rank",
+        ">= 1",
+    )
+    mode: str = param(
+        "keep", "keep (zero outside the window: a narrower field of view) or erase (inside)"
+    )
+    seed: int = param(0, "seed of the windows (per image: seed and image id)", ">= 0")
+    chunk_size: int = param(
+        256, "queries per localizer call (the evidence kinds that query the localizer)", ">= 1"
+    )
     fusion: FusionConfig = field(default_factory=FusionConfig)
     evidence: EvidenceConfig = field(default_factory=EvidenceConfig)
 
     def __post_init__(self) -> None:
-        check_mode(self.mode)
-        if self.windows < 1 or self.mask_side < 1:
-            raise ValueError("windows and mask_side must be >= 1")
+        check_fields(self)
+        if self.mode not in ("keep", "erase"):
+            raise FieldError("WFMConfig", "mode", f"must be keep or erase (got {self.mode!r})")
+
+
+#: evidence kinds that query the localizer with masked windows (twin-features makes no query)
+QUERYING_KINDS = ("failure", "twin-failure", "twin-answers")
+
+
+def unused_settings(config: WFMConfig) -> dict[str, str]:
+    """The settings ``config``'s evidence kind does not read: dotted field path -> which
+    evidence kinds read it (``mapdiag detect`` refuses such a flag when it is given)."""
+    kind = config.evidence.kind
+    unused: dict[str, str] = {}
+    if kind not in QUERYING_KINDS:
+        unused["chunk_size"] = "evidence kinds " + ", ".join(QUERYING_KINDS)
+    if kind != "failure":
+        for name in ("evidence", "rank_fusion", "entropy_policy", "entropy_threshold"):
+            unused[f"fusion.{name}"] = "evidence kind failure"
+    if kind != "twin-features":
+        for name in ("level", "tolerance_m", "region", "twins"):
+            unused[f"evidence.{name}"] = "evidence kind twin-features"
+    return unused
+
+
+def check_image_size(config: WFMConfig, height: int, width: int) -> None:
+    """Refuse a window side larger than the images (it would be clipped to the image, every
+    window the whole image and every map constant)."""
+    if config.mask_side > min(height, width):
+        raise ConfigError(
+            f"--wfm-mask-side (mask_side) must be at most the image side, {min(height, width)} "
+            f"px (got {config.mask_side} for {height} x {width} px images; seed 001's 100 px "
+            f"at 256 px is {round(100 * min(height, width) / 256)} px here)"
+        )
 
 
 @dataclass
@@ -121,6 +162,7 @@ def detect_wfm(
     """
     config = config or WFMConfig()
     b, _, h, w = images.shape
+    check_image_size(config, h, w)
     ids = np.arange(b) if image_ids is None else np.asarray(image_ids)
     windows = wfm_windows(config, ids, h, w)
     mode: MaskMode = check_mode(config.mode)

@@ -17,28 +17,27 @@ from dataclasses import dataclass
 import kornia
 import torch
 
-from toolkit.config import param
+from toolkit.config import FieldError, check_fields, param
 from toolkit.masks import MASK_MODES, MaskMode, window_masks
 
 
 @dataclass(frozen=True)
 class AugmentConfig:
-    mask_probability: float = param(0.6, "chance that a training image is masked")
+    mask_probability: float = param(0.6, "chance that a training image is masked", "[0, 1]")
     mask_sides: tuple[int, ...] = param(
-        (32, 50, 64, 100), "window sides [px] to mask with (the diagnosis' own sizes)"
+        (32, 50, 64, 100), "window sides [px] to mask with (the diagnosis' own sizes)", ">= 1"
     )
     mask_modes: tuple[str, ...] = param(MASK_MODES, "mask modes to train with: keep, erase")
-    shift_px: float = param(3.0, "largest random translation [px] (lateral offsets)")
-    rotate_deg: float = param(3.0, "largest random rotation [deg] (heading jitter)")
+    shift_px: float = param(3.0, "largest random translation [px] (lateral offsets)", ">= 0")
+    rotate_deg: float = param(3.0, "largest random rotation [deg] (heading jitter)", "[0, 180]")
 
     def __post_init__(self) -> None:
+        check_fields(self)
         bad = [m for m in self.mask_modes if m not in MASK_MODES]
         if bad:
             raise ValueError(f"unknown mask mode(s) {bad}; use {MASK_MODES}")
-        if not 0.0 <= self.mask_probability <= 1.0:
-            raise ValueError(f"mask_probability must be in [0, 1], got {self.mask_probability}")
-        if not self.mask_sides or min(self.mask_sides) < 1:
-            raise ValueError(f"mask_sides must be positive pixel sizes, got {self.mask_sides}")
+        if not self.mask_sides:
+            raise FieldError("AugmentConfig", "mask_sides", "needs at least one window side")
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
+import re
 import types
 import typing
 from collections.abc import Iterable, Mapping
@@ -22,11 +24,122 @@ from toolkit.errors import ConfigError
 T = TypeVar("T")
 
 
-def param(default: Any, help: str) -> Any:
-    """A dataclass field with a default and a help line (shown by ``--help``)."""
+def param(default: Any, help: str, valid: str | None = None) -> Any:
+    """A dataclass field with a default, a help line (shown by ``--help``) and, for numbers,
+    the valid range ``valid`` (``"> 0"``, ``">= 1"``, ``"[0, 1)"``, ...; each element of a
+    tuple). A float field must be finite. :func:`from_dict` checks every field; a class's
+    ``__post_init__`` calls :func:`check_fields` so that direct construction is checked too.
+    """
     if isinstance(default, (list, dict, set)):
         raise TypeError("use a tuple (immutable) for sequence defaults")
-    return dataclasses.field(default=default, metadata={"help": help})
+    metadata: dict[str, Any] = {"help": help}
+    if valid is not None:
+        metadata["valid"] = Range.parse(valid)
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+class FieldError(ConfigError):
+    """A field's value is invalid. ``str()`` names the field as ``Class.field`` (the library's
+    spelling); :func:`from_args` re-raises it naming the command-line flag instead."""
+
+    def __init__(self, owner: str, name: str, problem: str, flag: str | None = None) -> None:
+        self.owner, self.name, self.problem, self.flag = owner, name, problem, flag
+        where = flag if flag else f"{owner}.{name}" if owner else name
+        super().__init__(f"{where} {problem}")
+
+    def for_flag(self, flag: str) -> FieldError:
+        return FieldError(self.owner, self.name, self.problem, flag)
+
+
+_BOUND = r"\s*(-?(?:inf|[0-9.]+(?:e-?[0-9]+)?))\s*"
+
+
+@dataclasses.dataclass(frozen=True)
+class Range:
+    """A numeric range: ``low``/``high`` (None: unbounded) and whether each end is included."""
+
+    low: float | None = None
+    high: float | None = None
+    low_closed: bool = True
+    high_closed: bool = True
+
+    @staticmethod
+    def parse(text: str) -> Range:
+        text = text.strip()
+        m = re.fullmatch(r"(>=|>|<=|<)" + _BOUND, text)
+        if m:
+            op, bound = m.group(1), float(m.group(2))
+            if op.startswith(">"):
+                return Range(low=bound, low_closed=op == ">=")
+            return Range(high=bound, high_closed=op == "<=")
+        m = re.fullmatch(r"([\[(])" + _BOUND + "," + _BOUND + r"([\])])", text)
+        if m:
+            return Range(float(m.group(2)), float(m.group(3)), m.group(1) == "[", m.group(4) == "]")
+        raise ValueError(f"not a range: {text!r} (use '> 0', '>= 1', '[0, 1)', ...)")
+
+    def __contains__(self, value: float) -> bool:
+        if self.low is not None and not (
+            value >= self.low if self.low_closed else value > self.low
+        ):
+            return False
+        return self.high is None or (value <= self.high if self.high_closed else value < self.high)
+
+    def __str__(self) -> str:
+        def num(x: float) -> str:
+            return str(int(x)) if float(x).is_integer() else repr(x)
+
+        if self.low is not None and self.high is not None:
+            left, right = "[" if self.low_closed else "(", "]" if self.high_closed else ")"
+            return f"in {left}{num(self.low)}, {num(self.high)}{right}"
+        if self.low is not None:
+            return f"{'>=' if self.low_closed else '>'} {num(self.low)}"
+        if self.high is not None:
+            return f"{'<=' if self.high_closed else '<'} {num(self.high)}"
+        return "any"
+
+
+def _elem_type(tp: Any) -> Any:
+    """The number type of a field (int/float), of a tuple's elements, or None."""
+    tp, _ = _strip_optional(tp)
+    if get_origin(tp) is tuple:
+        args = [a for a in get_args(tp) if a is not Ellipsis]
+        return args[0] if args and all(a is args[0] for a in args) else None
+    return tp if tp in (int, float) else None
+
+
+def _problem(elem: Any, valid: Range | None, value: Any) -> str | None:
+    """What is wrong with one number, or None."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None  # (a type problem: _coerce's)
+    kind = "an integer" if elem is int else "a number"
+    if elem is float and not math.isfinite(value):
+        return f"must be a finite number{' ' + str(valid) if valid else ''} (got {value})"
+    if valid is not None and value not in valid:
+        return f"must be {kind} {valid} (got {value})"
+    return None
+
+
+def check_value(cls: type, name: str, value: Any) -> None:
+    """Raise :class:`FieldError` when ``value`` is outside field ``name``'s valid range."""
+    f = {f.name: f for f in dataclasses.fields(cls)}[name]  # type: ignore[arg-type]
+    elem = _elem_type(_hints(cls)[name])
+    if elem is None or value is None:
+        return
+    valid = f.metadata.get("valid")
+    items = value if isinstance(value, (tuple, list)) else (value,)
+    for item in items:
+        problem = _problem(elem, valid, item)
+        if problem:
+            if isinstance(value, (tuple, list)):
+                problem = problem.replace("must be", "values must each be", 1)
+            raise FieldError(cls.__name__, name, problem)
+
+
+def check_fields(obj: Any) -> None:
+    """Check every field of a config object against its type's and ``valid`` range (a
+    ``__post_init__`` calls this first)."""
+    for f in dataclasses.fields(obj):
+        check_value(type(obj), f.name, getattr(obj, f.name))
 
 
 def _hints(cls: type) -> dict[str, Any]:
@@ -110,6 +223,8 @@ def from_dict(cls: type[T], data: Mapping[str, Any] | None = None, **overrides: 
             f"unknown option(s) {unknown} for {cls.__name__}; valid options: {sorted(names)}"
         )
     kwargs = {k: _coerce(k, hints[k], v) for k, v in merged.items()}
+    for k, v in kwargs.items():
+        check_value(cls, k, v)
     try:
         return cls(**kwargs)
     except (TypeError, ValueError) as exc:
@@ -174,7 +289,9 @@ def add_arguments(
         dest = (prefix + f.name).replace("-", "_")
         origin = get_origin(tp)
         # argparse %-formats help strings: a literal "%" ("10%") must be doubled.
-        shown = f"{help_text} (default: {_plain(default)})".replace("%", "%%")
+        valid = f.metadata.get("valid")
+        rule = f"{valid}; " if valid is not None else ""
+        shown = f"{help_text} ({rule}default: {_plain(default)})".replace("%", "%%")
         if tp is bool:
             parser.add_argument(
                 flag, dest=dest, action=argparse.BooleanOptionalAction, default=None, help=shown
@@ -210,4 +327,27 @@ def from_args(cls: type[T], args: argparse.Namespace, *, prefix: str = "", base:
         value = getattr(args, dest, None)
         if value is not None:
             values[f.name] = value
-    return from_dict(cls, values)
+    try:
+        return from_dict(cls, values)
+    except FieldError as exc:  # name the flag the user typed, not the library's field
+        dest = (prefix + exc.name).replace("-", "_")
+        if exc.flag is None and exc.owner == cls.__name__ and hasattr(args, dest):
+            raise exc.for_flag(_flag(prefix, exc.name)) from None
+        raise
+
+
+def given(cls: type, args: argparse.Namespace, *, prefix: str = "") -> dict[str, str]:
+    """The fields of ``cls`` the user set on the command line (see :func:`add_arguments`):
+    dotted field path (``wfm.fusion.evidence``) -> the flag (``--wfm-fusion-evidence``)."""
+    hints = _hints(cls)
+    out: dict[str, str] = {}
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        tp, _ = _strip_optional(hints[f.name])
+        if _is_dataclass_type(tp):
+            inner = given(tp, args, prefix=f"{prefix}{f.name}_")
+            out.update({f"{f.name}.{k}": v for k, v in inner.items()})
+        elif getattr(args, (prefix + f.name).replace("-", "_"), None) is not None:
+            out[f.name] = _flag(prefix, f.name)
+    return out

@@ -12,26 +12,26 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from toolkit.config import param
+from toolkit.config import check_fields, param
 from toolkit.errors import DatasetError
 
 
 @dataclass(frozen=True)
 class SplitConfig:
-    test_traversals: int = param(1, "last traversals of the map session held out for testing")
-    val_fraction: float = param(0.1, "fraction of the training traversals' images for validation")
-    seed: int = param(0, "seed of the validation draw")
-    train_every: int = param(
-        1, "keep every k-th training image (consecutive scans 2 m apart are near duplicates)"
+    test_traversals: int = param(
+        1, "last traversals of the map session held out for testing", ">= 0"
     )
+    val_fraction: float = param(
+        0.1, "fraction of the training traversals' images for validation", "(0, 1)"
+    )
+    seed: int = param(0, "seed of the validation draw", ">= 0")
+    train_every: int = param(
+        1, "keep every k-th training image (consecutive scans 2 m apart are near duplicates)",
+        ">= 1",
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
-        if self.test_traversals < 0:
-            raise ValueError("test_traversals must be >= 0")
-        if self.train_every < 1:
-            raise ValueError(f"train_every must be >= 1, got {self.train_every}")
-        if not 0.0 < self.val_fraction < 1.0:
-            raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
+        check_fields(self)
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ import torch
 import torch.distributed as torch_dist
 
 from toolkit.checkpoint import CheckpointError, load_checkpoint, read_header, save_checkpoint
-from toolkit.config import param
+from toolkit.config import check_fields, param
 from toolkit.errors import ConfigError
 from toolkit.io import write_json, write_text
 from toolkit.runfolder import (
@@ -54,18 +54,14 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class TrainConfig:
-    epochs: int = param(20, "passes over the training images")
-    batch_size: int = param(32, "global batch size (split evenly over torchrun ranks)")
-    seed: int = param(0, "seed of every random choice (init, order, augmentation)")
+    epochs: int = param(20, "passes over the training images", ">= 1")
+    batch_size: int = param(32, "global batch size (split evenly over torchrun ranks)", ">= 1")
+    seed: int = param(0, "seed of every random choice (init, order, augmentation)", ">= 0")
     device: Literal["auto", "cpu", "cuda"] = param("auto", "auto = cuda when present")
-    threads: int = param(0, "torch CPU threads per process (0 = torch's default)")
+    threads: int = param(0, "torch CPU threads per process (0 = torch's default)", ">= 0")
 
     def __post_init__(self) -> None:
-        if self.epochs < 1 or self.batch_size < 1:
-            raise ValueError(
-                f"epochs and batch_size must be >= 1, got epochs={self.epochs}, "
-                f"batch_size={self.batch_size}"
-            )
+        check_fields(self)
 
 
 TRAINING_KIND = "training run"

@@ -46,6 +46,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="mapdiag",
         description="Find where a LiDAR map has changed and where a localizer fails.",
     )
+    parser.add_argument("--version", action="store_true", help="print the version and exit")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -59,6 +60,17 @@ def _command_parser(name: str) -> argparse.ArgumentParser:
     parser = _Parser(prog=f"mapdiag {name}", description=COMMANDS[name][1])
     module.add_arguments(parser)
     return parser
+
+
+def version() -> str:
+    """The installed distribution's version (importlib.metadata), or the source tree's."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("mapdiag")
+    except PackageNotFoundError:  # a source tree that was never installed
+        return "unknown (not installed: pip install -e .)"
 
 
 def _configure_logging(verbose: bool, quiet: bool) -> None:
@@ -76,6 +88,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     while rest and rest[0].startswith("-") and rest[0] not in ("-h", "--help"):
         globals_.append(rest[0])
         rest = rest[1:]
+    if "--version" in globals_ and not rest:
+        print(f"mapdiag {version()}")
+        return 0
     if not rest or rest[0] in ("-h", "--help"):
         top.print_help()
         return 0 if rest else 2
@@ -83,6 +98,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if name not in COMMANDS:
         top.error(f"unknown command {name!r}; choose from {', '.join(COMMANDS)}")
     flags = top.parse_args([*globals_, name])
+    if flags.version:
+        print(f"mapdiag {version()}")
+        return 0
     _configure_logging(flags.verbose, flags.quiet)
     parser = _command_parser(name)
     args = parser.parse_args(rest[1:])

@@ -8,9 +8,7 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from diagnosis.cli.detect import add_preset_argument
-    from diagnosis.detect import DetectConfig
-    from toolkit.config import add_arguments as add_config
+    from diagnosis.cli.detect import add_method_arguments
 
     parser.add_argument("stacks", type=Path, help="output folder of `mapdiag preprocess`")
     parser.add_argument("--live", required=True, help="live session to diagnose")
@@ -28,8 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
-    add_preset_argument(parser)
-    add_config(parser, DetectConfig)
+    add_method_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:

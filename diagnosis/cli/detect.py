@@ -9,10 +9,11 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from diagnosis.detect import DetectConfig
 
+#: The short spellings of ``--dsl-*`` flags: hand-written flag -> the generated one's dest.
+ALIASES = {"--strategy": "dsl_strategy", "--budget": "dsl_budget"}
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from diagnosis.detect import DetectConfig
-    from toolkit.config import add_arguments as add_config
 
     parser.add_argument("stacks", type=Path, help="output folder of `mapdiag preprocess`")
     parser.add_argument("--live", required=True, help="live session to diagnose")
@@ -21,50 +22,112 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--index", type=Path, help="retrieval: the map's `mapdiag index` folder")
     parser.add_argument("--out", type=Path, required=True, help="detection folder to write")
     parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
-    parser.add_argument("--strategy", help="dsl: relevance-feedback strategy (see --help)")
-    parser.add_argument("--budget", type=float, help="dsl: fraction of RoI candidates queried")
     parser.add_argument(
         "--overwrite", action="store_true", help="replace what --out holds (another detection)"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_method_arguments(parser)
+
+
+def add_method_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--preset``, ``--strategy`` / ``--budget`` and every ``DetectConfig`` flag."""
+    from diagnosis.detect import DetectConfig
+    from toolkit.config import add_arguments as add_config
+
     add_preset_argument(parser)
-    add_config(parser, DetectConfig)
+    parser.add_argument(
+        "--strategy", help="the same as --dsl-strategy (selects --method dsl)"
+    )  # fmt: skip
+    parser.add_argument(
+        "--budget", type=float, help="the same as --dsl-budget (selects --method dsl)"
+    )  # fmt: skip
+    group = parser.add_argument_group(
+        "detector settings", "--dsl-* flags (and --strategy, --budget) select --method dsl; a "
+        "flag the chosen method or evidence kind does not read is refused, naming what reads it",
+    )  # fmt: skip
+    add_config(group, DetectConfig)
 
 
 def add_preset_argument(parser: argparse.ArgumentParser) -> None:
     from diagnosis.wfm import WFM_PRESETS
 
     parser.add_argument(
-        "--preset", choices=sorted(WFM_PRESETS), default="default",
+        "--preset", choices=sorted(WFM_PRESETS), default=None,
         help="WFM settings to start from: default (what measured best: the localizer's features "
-        "against the map twin) or paper (seed 001 literally); --wfm-* flags override it",
+        "against the map twin) or paper (seed 001 literally); --wfm-* flags override it "
+        "(default: default)",
     )  # fmt: skip
 
 
-def config_from_args(args: argparse.Namespace) -> DetectConfig:
-    """The detection settings: the ``--preset``'s WFM, then every flag the user gave."""
-    from diagnosis.detect import DetectConfig
-    from diagnosis.wfm import wfm_preset
-    from toolkit.config import from_args, replace
+def _resolve_aliases(args: argparse.Namespace) -> dict[str, str]:
+    """``--strategy``/``--budget`` into ``--dsl-strategy``/``--dsl-budget``; both spellings
+    with different values are refused. Returns generated flag -> the alias the user typed."""
+    from diagnosis.dsl import strategy_name
+    from toolkit.errors import ConfigError
 
-    base = replace(DetectConfig(), wfm=wfm_preset(args.preset))
-    return from_args(DetectConfig, args, base=base)
+    typed = {}
+    for flag, dest in ALIASES.items():
+        short = getattr(args, flag[2:], None)
+        if short is None:
+            continue
+        long = getattr(args, dest, None)
+        same = (lambda v: strategy_name(v)) if dest == "dsl_strategy" else (lambda v: v)
+        if long is not None and same(long) != same(short):
+            raise ConfigError(
+                f"{flag} {short} and --{dest.replace('_', '-')} {long} disagree: {flag} is "
+                "the same setting, give one of them"
+            )
+        setattr(args, dest, short)
+        if long is None:
+            typed["--" + dest.replace("_", "-")] = flag
+    return typed
+
+
+def config_from_args(args: argparse.Namespace) -> DetectConfig:
+    """The detection settings: the ``--preset``'s WFM, then every flag the user gave; a flag
+    the chosen method or evidence kind does not read is refused (it would change nothing)."""
+    from diagnosis import dsl, wfm
+    from diagnosis.detect import DetectConfig
+    from toolkit.config import FieldError, from_args, given, replace
+    from toolkit.errors import ConfigError
+
+    typed = _resolve_aliases(args)
+    flags = {path: typed.get(flag, flag) for path, flag in given(DetectConfig, args).items()}
+    if args.method is None and any(path.startswith("dsl.") for path in flags):
+        args.method = "dsl"  # --dsl-* flags (and --strategy, --budget) select the DSL
+    base = replace(DetectConfig(), wfm=wfm.wfm_preset(args.preset or "default"))
+    try:
+        config = from_args(DetectConfig, args, base=base)
+    except FieldError as exc:  # name the spelling the user typed
+        if exc.flag in typed:
+            raise exc.for_flag(typed[exc.flag]) from None
+        raise
+    method, other = config.method, "wfm" if config.method == "dsl" else "dsl"
+    if method == "dsl" and args.preset is not None:
+        raise ConfigError(f"--preset {args.preset} sets the WFM detector: --method dsl reads none")
+    unused = {path: f"--method {other}" for path in flags if path.startswith(f"{other}.")}
+    settings = (
+        wfm.unused_settings(config.wfm) if method == "wfm" else dsl.unused_settings(config.dsl)
+    )
+    unused.update({f"{method}.{path}": reader for path, reader in settings.items()})
+    for path, reader in unused.items():
+        if path in flags:
+            kind = getattr(config, method).evidence.kind
+            raise ConfigError(
+                f"{flags[path]} does nothing in this detection (--method {method}, "
+                f"--{method}-evidence-kind {kind}): it is read by {reader}"
+            )
+    return config
 
 
 def run(args: argparse.Namespace) -> int:
     from diagnosis.detect import detect
     from diagnosis.maps import load_localizer
-    from toolkit.config import replace
     from toolkit.errors import ConfigError
     from toolkit.preprocess import open_stacks
     from toolkit.training import init_distributed, resolve_device
 
     config = config_from_args(args)
-    if args.strategy is not None or args.budget is not None:
-        dsl = config.dsl
-        dsl = replace(dsl, strategy=args.strategy) if args.strategy else dsl
-        dsl = replace(dsl, budget=args.budget) if args.budget is not None else dsl
-        config = replace(config, dsl=dsl, method="dsl")
     stacks = open_stacks(args.stacks)
     if args.live not in stacks.stacks:
         raise ConfigError(f"no live session {args.live!r} in {args.stacks} ({list(stacks.stacks)})")

@@ -75,9 +75,13 @@ def test_rank_above_average() -> None:
 
 
 def test_errors(images: torch.Tensor) -> None:
-    with pytest.raises(ValueError, match="unknown strategy 'BEST'"):
+    with pytest.raises(
+        ValueError, match=r"DSLConfig.strategy must be one of FULL, .* \(got 'BEST'\)"
+    ):
         DSLConfig("BEST")
-    with pytest.raises(ValueError, match="budget must be a fraction"):
+    with pytest.raises(
+        ValueError, match=r"DSLConfig.budget must be a number in \(0, 1\] \(got 0.0\)"
+    ):
         DSLConfig(budget=0.0)
     with pytest.raises(ValueError, match="no query at all"):
         run_dsl(StaticFractionLocalizer(), images[:1], [0], DSLConfig("RANDOM", budget=0.01))

@@ -43,7 +43,7 @@ def test_maps_do_not_depend_on_batching() -> None:
 
 
 def test_bad_config() -> None:
-    with pytest.raises(ValueError, match="unknown mask mode"):
+    with pytest.raises(ValueError, match=r"WFMConfig.mode must be keep or erase \(got 'blur'\)"):
         WFMConfig(mode="blur")
     with pytest.raises(ValueError, match=">= 1"):
         WFMConfig(windows=0)
@@ -72,5 +72,5 @@ def test_twin_evidence_needs_the_twins() -> None:
     cfg = WFMConfig(windows=4, mask_side=5, evidence=EvidenceConfig(kind="twin-answers"))
     with pytest.raises(ValueError, match="map twin"):
         detect_wfm(StaticFractionLocalizer(), scene(), np.array([0]), cfg)
-    with pytest.raises(ValueError, match="unknown evidence"):
+    with pytest.raises(ValueError, match="EvidenceConfig.kind must be one of failure, "):
         EvidenceConfig(kind="nope")
