@@ -8,7 +8,11 @@ place x map inconsistency table and the (place, map) pairs to re-survey.
 
 :func:`mutual_diagnosis` works on localizers and images; :func:`diagnose_maps` builds the
 localizers (one classifier per session) and the query set from a preprocess folder, for the
-demo, ``mapdiag multimap`` and the notebooks.
+demo, ``mapdiag multimap`` and the notebooks; :func:`multimap_run` is the command's: its
+``--out`` is a run folder (:func:`toolkit.runfolder.open_run`, kind ``multimap``: locked,
+keyed by the configuration, the sessions, the query and the base classifier's content,
+committed last), so another configuration into the same folder is refused unless
+``overwrite``, and a rerun of the same one reads the result back.
 """
 
 from __future__ import annotations
@@ -23,15 +27,20 @@ import torch
 
 from diagnosis.engine import run_queries
 from diagnosis.localizer import Localizer
-from toolkit.config import param
+from toolkit.config import param, to_dict
 from toolkit.errors import ConfigError
-from toolkit.io import write_json
+from toolkit.io import read_json, write_json
 from toolkit.metrics import average_precision
 from toolkit.places import PlaceTable
-from toolkit.preprocess import PreprocessResult, open_stacks
+from toolkit.preprocess import PREPROCESS_KIND, PreprocessResult, open_stacks
+from toolkit.runfolder import Overwrite, content_id, file_digest, open_run
 
 if TYPE_CHECKING:
     from toolkit.sim import WorldTruth
+
+#: The run-folder kind of ``mapdiag multimap``'s output (:func:`multimap_run`).
+MULTIMAP_KIND = "multimap"
+RESULT = "multimap.json"
 
 
 @dataclass(frozen=True)
@@ -84,6 +93,20 @@ class MultiMapResult:
             "flagged": [list(f) for f in self.flagged],
             "text": self.render(),
         }
+
+    @classmethod
+    def from_dict(cls, record: Mapping[str, Any]) -> MultiMapResult:
+        """The result as ``multimap.json`` holds it (:func:`diagnose_maps` writes it)."""
+        n = len(record["maps"])
+        return cls(
+            list(record["maps"]),
+            np.asarray(record["places"], dtype=np.int64),
+            np.asarray(record.get("consistent", []), dtype=bool).reshape(-1, n),
+            np.asarray(record["inconsistency"], dtype=float).reshape(-1, n),
+            np.asarray(record["counts"], dtype=np.int64),
+            [(int(p), str(m)) for p, m in record["flagged"]],
+            str(record.get("query_set", "")),
+        )
 
     def render(self) -> str:
         head = f"{'place':>6}{'queries':>9}" + "".join(f"{m:>12}" for m in self.maps)
@@ -177,10 +200,7 @@ def diagnose_maps(
     from toolkit.splits import SplitConfig
 
     stacks = stacks if isinstance(stacks, PreprocessResult) else open_stacks(stacks)
-    names = list(sessions) if sessions else list(stacks.stacks)
-    unknown = sorted(set(names) - set(stacks.stacks))
-    if unknown:
-        raise ConfigError(f"no session(s) {unknown} in {stacks.out} ({list(stacks.stacks)})")
+    names = _sessions(stacks, sessions)
     sets = query_sets(stacks, SplitConfig())
     picked = [q for q in sets if query is None or q.name in (query, f"{query} held-out")]
     if not picked:
@@ -196,7 +216,69 @@ def diagnose_maps(
     images = torch.from_numpy(held_out.stack.float_images(held_out.indices))
     result = mutual_diagnosis(locs, images, held_out.stack.places[held_out.indices], config)
     result.query_set = held_out.name
-    write_json(Path(run_dir) / "multimap.json", result.to_dict())
+    write_json(
+        Path(run_dir) / RESULT, {**result.to_dict(), "consistent": result.consistent.tolist()}
+    )
+    return result
+
+
+def _sessions(stacks: PreprocessResult, sessions: Sequence[str] | None) -> list[str]:
+    names = list(sessions) if sessions else list(stacks.stacks)
+    unknown = sorted(set(names) - set(stacks.stacks))
+    if unknown:
+        raise ConfigError(f"no session(s) {unknown} in {stacks.out} ({list(stacks.stacks)})")
+    return names
+
+
+def multimap_run(
+    stacks: str | Path | PreprocessResult,
+    classifier: str | Path,
+    out: str | Path,
+    *,
+    sessions: Sequence[str] | None = None,
+    query: str | None = None,
+    finetune_epochs: int = 2,
+    config: MultiMapConfig | None = None,
+    overwrite: Overwrite = False,
+    device: str = "auto",
+    progress: bool = True,
+) -> MultiMapResult:
+    """``mapdiag multimap``: :func:`diagnose_maps` into the run folder ``out`` (module
+    docstring), which holds the fine-tuned classifiers and ``multimap.json``.
+
+    A folder holding a multimap of other sessions, query, settings or base classifier is
+    refused unless ``overwrite`` (which replaces it); one of the same key is read back, and
+    recomputed when the stacks' content changed since.
+    """
+    config = config or MultiMapConfig()
+    stacks = stacks if isinstance(stacks, PreprocessResult) else open_stacks(stacks)
+    names = _sessions(stacks, sessions)
+    key = {
+        "config": to_dict(config),
+        "sessions": names,
+        "query": query,
+        "finetune_epochs": finetune_epochs,
+        "classifier": str(Path(classifier).resolve()),
+        "classifier_sha256": file_digest(classifier),
+        "stacks": str(stacks.out.resolve()),
+    }
+    inputs = {
+        "stacks": content_id(stacks.out, PREPROCESS_KIND),
+        "sessions": {name: stacks.stacks[name].content for name in names},
+    }
+    out = Path(out)
+    reads = [stacks.out, Path(classifier)]
+    with open_run(
+        out, MULTIMAP_KIND, key, inputs=inputs, overwrite=overwrite, reads=reads
+    ) as run:  # fmt: skip
+        if run.done:
+            return MultiMapResult.from_dict(read_json(out / RESULT))
+        run.begin()
+        result = diagnose_maps(
+            stacks, classifier, out, sessions=names, query=query,
+            finetune_epochs=finetune_epochs, config=config, device=device, progress=progress,
+        )  # fmt: skip
+        run.commit(files=[RESULT])
     return result
 
 

@@ -18,8 +18,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="base classifier checkpoint; the other sessions' are fine-tuned from it",
     )  # fmt: skip
     parser.add_argument(
-        "--out", type=Path, required=True, help="run folder (fine-tuned classifiers, JSON)"
-    )
+        "--out", type=Path, required=True,
+        help="run folder of its own (fine-tuned classifiers, multimap.json, manifest)",
+    )  # fmt: skip
     parser.add_argument("--sessions", nargs="+", help="the maps (default: every session)")
     parser.add_argument(
         "--query", help="query session (default: the map session's held-out traversal)"
@@ -27,16 +28,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--finetune-epochs", type=int, default=2, help="epochs of each fine-tuning (default: 2)"
     )
+    parser.add_argument(
+        "--overwrite", action="store_true",
+        help="replace a multimap of other sessions or settings in --out",
+    )  # fmt: skip
     parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     add_config(parser, MultiMapConfig)
 
 
 def run(args: argparse.Namespace) -> int:
-    from diagnosis.multimap import MultiMapConfig, diagnose_maps
+    from diagnosis.multimap import MultiMapConfig, multimap_run
     from toolkit.config import from_args
 
-    result = diagnose_maps(
+    result = multimap_run(
         args.stacks,
         args.classifier,
         args.out,
@@ -44,6 +49,7 @@ def run(args: argparse.Namespace) -> int:
         query=args.query,
         finetune_epochs=args.finetune_epochs,
         config=from_args(MultiMapConfig, args),
+        overwrite=args.overwrite,
         device=args.device,
         progress=not args.no_progress,
     )

@@ -1,5 +1,9 @@
 from __future__ import annotations
 
+import json
+from pathlib import Path
+from typing import Any
+
 import numpy as np
 import pytest
 import torch
@@ -86,3 +90,71 @@ def test_change_amounts_and_truth_scores(monkeypatch: pytest.MonkeyPatch) -> Non
     assert s["pairs"] == 4 and s["positive_rate"] == 0.5
     assert s["ap"] == 1.0 and s["spearman"] > 0.9
     assert s["flagged_precision"] == 0.5  # (0, B) is changed, (1, B) is not in the upper half
+
+
+# ------------------------------------------------------------- mapdiag multimap's run folder
+def _multimap(stacks: Path, classifier: Path, out: Path, *extra: str) -> int:
+    from diagnosis.cli import main
+
+    return main(
+        ["-q", "multimap", str(stacks), "--classifier", str(classifier), "--out", str(out),
+         "--device", "cpu", "--no-progress", *extra]
+    )  # fmt: skip
+
+
+def test_multimap_out_is_a_run_folder(
+    tiny_stacks: Path,
+    tiny_classifier_run: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """``multimap`` into the same ``--out`` with other sessions replaced ``multimap.json``
+    (no manifest, no lock). Now: keyed, committed, refused unless --overwrite, reused."""
+    import diagnosis.maps
+    import diagnosis.multimap as multimap
+    from toolkit.runfolder import read_manifest
+
+    # every map's classifier is the base one: no fine-tuning (the folder is what is tested)
+    monkeypatch.setattr(diagnosis.maps, "classifier_for_session", lambda _s, base, *a, **k: base)
+    calls = []
+    real = multimap.diagnose_maps
+
+    def counted(*args: Any, **kwargs: Any) -> multimap.MultiMapResult:
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(multimap, "diagnose_maps", counted)
+    ckpt, out = tiny_classifier_run / "best.safetensors", tmp_path / "mm"
+    first = ("--sessions", "2012-01-22", "2012-03-31")
+    assert _multimap(tiny_stacks, ckpt, out, *first) == 0
+    manifest = read_manifest(out, multimap.MULTIMAP_KIND)
+    assert manifest["key"]["sessions"] == ["2012-01-22", "2012-03-31"]
+    written = (out / "multimap.json").read_bytes()
+    shown = capsys.readouterr().out
+    # the same command: read back, not recomputed, the same table shown
+    assert _multimap(tiny_stacks, ckpt, out, *first) == 0
+    assert len(calls) == 1 and capsys.readouterr().out == shown
+    # other sessions into the same folder: refused by name, the result kept
+    other = ("--sessions", "2012-01-22", "2012-08-04")
+    assert _multimap(tiny_stacks, ckpt, out, *other) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "sessions" in err and "--overwrite" in err
+    assert (out / "multimap.json").read_bytes() == written
+    # --overwrite replaces it
+    assert _multimap(tiny_stacks, ckpt, out, *other, "--overwrite") == 0
+    assert json.loads((out / "multimap.json").read_text())["maps"] == ["2012-01-22", "2012-08-04"]
+    assert read_manifest(out, multimap.MULTIMAP_KIND)["key"]["sessions"][1] == "2012-08-04"
+
+
+def test_result_reads_back_from_its_json() -> None:
+    from diagnosis.multimap import MultiMapResult
+
+    locs = {"a": FixedLocalizer([0.7, 0.3]), "b": FixedLocalizer([0.2, 0.8])}
+    result = mutual_diagnosis(locs, torch.zeros(4, 1, 8, 8), np.array([0, 0, 1, 1]))
+    result.query_set = "a held-out"
+    record = json.loads(json.dumps({**result.to_dict(), "consistent": result.consistent.tolist()}))
+    back = MultiMapResult.from_dict(record)
+    assert back.render() == result.render() and back.flagged == result.flagged
+    assert np.array_equal(back.consistent, result.consistent)
+    assert back.query_session == "a"
