@@ -47,7 +47,7 @@ from diagnosis.multimap import diagnose_maps
 from diagnosis.train_classifier import train_classifier
 from diagnosis.wfm import WFMConfig, wfm_preset
 from retrieval.train import descriptor_config, train_descriptor
-from toolkit.config import from_dict, param, replace, to_dict
+from toolkit.config import check_fields, from_dict, param, replace, to_dict
 from toolkit.errors import ConfigError, DatasetError
 from toolkit.io import read_json, write_json
 from toolkit.metrics import agreement
@@ -64,42 +64,43 @@ NCLT_PAIRS = ("2012-01-22:2012-03-31", "2012-03-31:2012-08-04", "2012-08-04:2012
 @dataclass(frozen=True)
 class DemoConfig:
     size: str = param("small", "synthetic world size: tiny, small, full")
-    seed: int = param(0, "seed of the world and of every model")
+    seed: int = param(0, "seed of the world and of every model", ">= 0")
     data: str = param(
         "", "an existing dataset root to run on: a simulated world, or an NCLT-layout folder"
     )
     device: Literal["auto", "cpu", "cuda"] = param("auto", "auto, cpu or cuda")
     pairs: tuple[str, ...] = param(NCLT_PAIRS, "season pairs MAP:LIVE (seed 001's WI-SP, ...)")
-    classifier_epochs: int = param(6, "classifier training epochs (map season)")
-    descriptor_epochs: int = param(2, "descriptor training epochs (map season)")
-    finetune_epochs: int = param(2, "classifier epochs on another map season (map update)")
-    train_every: int = param(2, "train on every k-th map image (neighbours 2 m apart)")
-    live_every: int = param(12, "diagnose every k-th live image in a place class")
-    sweep_every: int = param(24, "MS sweep and strategies: every k-th live image")
-    localize_every: int = param(4, "localization tables: every k-th query image")
-    windows: int = param(32, "WFM windows per live image")
-    mask_side: int = param(50, "WFM window side MS [px] (seed 001's 100 at 256 px)")
+    classifier_epochs: int = param(6, "classifier training epochs (map season)", ">= 1")
+    descriptor_epochs: int = param(2, "descriptor training epochs (map season)", ">= 1")
+    finetune_epochs: int = param(2, "classifier epochs on another map season (map update)", ">= 1")
+    train_every: int = param(2, "train on every k-th map image (neighbours 2 m apart)", ">= 1")
+    live_every: int = param(12, "diagnose every k-th live image in a place class", ">= 1")
+    sweep_every: int = param(24, "MS sweep and strategies: every k-th live image", ">= 1")
+    localize_every: int = param(4, "localization tables: every k-th query image", ">= 1")
+    windows: int = param(32, "WFM windows per live image", ">= 1")
+    mask_side: int = param(50, "WFM window side MS [px] (seed 001's 100 at 256 px)", ">= 1")
     ms_sweep: tuple[int, ...] = param(
-        (25, 50, 75, 100), "MS sweep [px] (seed 001's 50..200 at 256 px)"
+        (25, 50, 75, 100), "MS sweep [px] (seed 001's 50..200 at 256 px)", ">= 1"
     )
-    th_sweep: tuple[float, ...] = param((4.0, 8.0, 20.0, 40.0, 60.0), "TH sweep [%]")
-    budgets: tuple[float, ...] = param((0.05, 0.1, 0.2), "relevance-feedback budgets")
+    th_sweep: tuple[float, ...] = param((4.0, 8.0, 20.0, 40.0, 60.0), "TH sweep [%]", "[0, 100]")
+    budgets: tuple[float, ...] = param((0.05, 0.1, 0.2), "relevance-feedback budgets", "(0, 1]")
     data_truth: bool = param(True, "also make registration-based ground truth")
     multimap: bool = param(True, "run multi-map mutual diagnosis (one classifier per season)")
     maintenance: bool = param(
         True, "map maintenance: update each map with a budget of the next season (driven twice)"
     )
     maintenance_budgets: tuple[float, ...] = param(
-        (0.05, 0.1, 0.2, 0.4), "map maintenance budgets (fractions of the update half)"
+        (0.05, 0.1, 0.2, 0.4), "map maintenance budgets (fractions of the update half)", "(0, 1]"
     )
-    maintenance_draws: int = param(2, "map maintenance: random draws per budget")
-    realism_every: int = param(40, "realism table: every k-th scan of each session")
+    maintenance_draws: int = param(2, "map maintenance: random draws per budget", ">= 1")
+    realism_every: int = param(40, "realism table: every k-th scan of each session", ">= 1")
     study_sides: tuple[int, ...] = param(
-        (25, 50, 75, 100), "study: mask sides [px] whose localizability is measured"
+        (25, 50, 75, 100), "study: mask sides [px] whose localizability is measured", ">= 1"
     )
     fusion: FusionConfig = field(default_factory=FusionConfig)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         from toolkit.sim.config import SIM_PRESETS
 
         if self.size not in SIM_PRESETS:

@@ -34,7 +34,7 @@ from retrieval.evaluate import RecallResult, default_exclusion, recall_at_n, ren
 from retrieval.index import DescriptorIndex
 from retrieval.localizer import RetrievalLocalizer
 from toolkit.checkpoint import read_header
-from toolkit.config import from_dict, param
+from toolkit.config import check_fields, from_dict, param
 from toolkit.datasets import open_session
 from toolkit.geometry import pose_error
 from toolkit.places import boundary_distance
@@ -47,15 +47,20 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class LocalizeConfig:
-    radii_m: tuple[float, ...] = param((2.0, 5.0, 10.0, 25.0), "positive radii [m]")
-    n_max: int = param(25, "largest N of recall@N")
-    boundary_m: float = param(5.0, "also report top-1 without scans this close to a cell edge")
-    every: int = param(1, "use every k-th query image")
+    radii_m: tuple[float, ...] = param((2.0, 5.0, 10.0, 25.0), "positive radii [m]", "> 0")
+    n_max: int = param(25, "largest N of recall@N", ">= 1")
+    boundary_m: float = param(
+        5.0, "also report top-1 without scans this close to a cell edge", ">= 0"
+    )
+    every: int = param(1, "use every k-th query image", ">= 1")
     baselines: bool = param(True, "also evaluate Scan Context and raw BEV retrieval")
     refine: bool = param(False, "refine the coarse pose by registration and report errors")
-    refine_queries: int = param(40, "query scans per set to refine (registration is costly)")
+    refine_queries: int = param(
+        40, "query scans per set to refine (registration is costly)", ">= 1"
+    )
 
     def __post_init__(self) -> None:
+        check_fields(self)
         for name in ("n_max", "every", "refine_queries"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

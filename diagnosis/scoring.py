@@ -25,7 +25,7 @@ from typing import Any, Literal
 import numpy as np
 
 from diagnosis.detect import Detection
-from toolkit.config import param, to_dict
+from toolkit.config import check_fields, param, to_dict
 from toolkit.datasets import open_session
 from toolkit.errors import ConfigError
 from toolkit.groundtruth import CellTruth, GroundTruthConfig, truth_exact, truth_from_data
@@ -55,7 +55,10 @@ class ScoreConfig:
         "occupied",
         "cells ranked per image: occupied (by the live scan or the map) or all (seed 000)",
     )
-    seed: int = param(0, "seed of the random baseline")
+    seed: int = param(0, "seed of the random baseline", ">= 0")
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 _ARRAYS = ("changed", "live_height", "map_height", "live_occupied", "map_occupied", "live_seen")

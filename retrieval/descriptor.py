@@ -36,7 +36,7 @@ import torchvision
 from torch import nn
 
 from toolkit.checkpoint import CheckpointError, load_weights_file
-from toolkit.config import param
+from toolkit.config import check_fields, param
 from toolkit.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -48,23 +48,24 @@ TAP_STRIDES: tuple[int, int, int] = (4, 8, 16)
 @dataclass(frozen=True)
 class DescriptorConfig:
     backbone: str = param("small", "G's backbone: small (CPU default), resnet18, vgg16")
-    dim: int = param(256, "global descriptor size")
-    width: int = param(32, "small backbone: channels at stride 2 (doubling per stage)")
+    dim: int = param(256, "global descriptor size", ">= 1")
+    width: int = param(32, "small backbone: channels at stride 2 (doubling per stage)", ">= 1")
     norm: Literal["group", "batch"] = param(
         "group", "normalisation in G and D (group: identical 1- and N-process CPU training)"
     )
     pooling: Literal["gem", "grid"] = param(
         "gem", "global pooling: gem (translation invariant) or grid (keeps coarse layout)"
     )
-    gem_p: float = param(3.0, "initial GeM exponent (learned)")
-    grid: int = param(2, "grid pooling: cells per side")
+    gem_p: float = param(3.0, "initial GeM exponent (learned)", "> 0")
+    grid: int = param(2, "grid pooling: cells per side", ">= 1")
     disc_blocks: tuple[int, ...] = param(
-        (4, 3, 2, 1), "residual blocks of psi_1..psi_n and psi_{n+1} (seed 002 IV-C)"
+        (4, 3, 2, 1), "residual blocks of psi_1..psi_n and psi_{n+1} (seed 002 IV-C)", ">= 1"
     )
-    disc_width: int = param(32, "channels of D's residual blocks")
+    disc_width: int = param(32, "channels of D's residual blocks", ">= 1")
     weights: str = param("", "local backbone weights file (never downloaded); '' = from scratch")
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.backbone not in BACKBONES:
             raise ValueError(f"unknown backbone {self.backbone!r}; choose from {sorted(BACKBONES)}")
         if self.dim < 1 or self.width < 1 or self.disc_width < 1 or self.grid < 1:

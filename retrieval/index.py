@@ -37,7 +37,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from toolkit.config import from_dict, param, to_dict
+from toolkit.config import check_fields, from_dict, param, to_dict
 from toolkit.errors import ConfigError, DatasetError
 from toolkit.io import atomic_path, read_json, read_npy, write_json, write_npy
 from toolkit.runfolder import Overwrite, open_run, read_manifest
@@ -69,12 +69,17 @@ class IndexConfig:
     kind: Literal["flat", "ivf", "auto"] = param(
         "auto", "flat (exact), ivf (inverted lists), auto (ivf above ivf_min_size)"
     )
-    ivf_min_size: int = param(50_000, "auto picks IVF from this many database items on")
-    nlist: int | None = param(None, "IVF lists (default: 4 sqrt(N), at least 39 items per list)")
-    nprobe: int = param(16, "IVF lists scanned per query (benchmarks/bench_faiss.py tunes it)")
-    seed: int = param(0, "seed of the IVF k-means")
+    ivf_min_size: int = param(50_000, "auto picks IVF from this many database items on", ">= 1")
+    nlist: int | None = param(
+        None, "IVF lists (default: 4 sqrt(N), at least 39 items per list)", ">= 1"
+    )
+    nprobe: int = param(
+        16, "IVF lists scanned per query (benchmarks/bench_faiss.py tunes it)", ">= 1"
+    )
+    seed: int = param(0, "seed of the IVF k-means", ">= 0")
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.nprobe < 1:
             raise ConfigError(f"IndexConfig.nprobe must be >= 1, got {self.nprobe}")
         if self.nlist is not None and self.nlist < 1:

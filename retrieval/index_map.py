@@ -29,7 +29,7 @@ from retrieval.localizer import (
     mean_entropy,
     pdv_from_neighbours,
 )
-from toolkit.config import param, replace, to_dict
+from toolkit.config import check_fields, param, replace, to_dict
 from toolkit.errors import ConfigError, DatasetError
 from toolkit.inputs import places_record, stack_inputs
 from toolkit.places import PlaceTable
@@ -227,15 +227,17 @@ class MapIndexConfig:
         None,
         "database: one training image every S m of path per traversal (default: the spacing "
         "the descriptor was validated with) [m]",
+        ">= 0",
     )
-    k: int = param(25, "neighbours per query of the localizer")
-    margin: float = param(1.0, "places without a neighbour: d_K + margin * tau")
+    k: int = param(25, "neighbours per query of the localizer", ">= 1")
+    margin: float = param(1.0, "places without a neighbour: d_K + margin * tau", ">= 0")
     target_entropy: float = param(
-        0.3, "tau calibration: mean PDV entropy of unmasked validation images [nat]"
+        0.3, "tau calibration: mean PDV entropy of unmasked validation images [nat]", "> 0"
     )
-    batch_size: int = param(64, "images per forward pass")
+    batch_size: int = param(64, "images per forward pass", ">= 1")
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.k < 1 or self.batch_size < 1:
             raise ConfigError(f"index: k={self.k} and batch_size={self.batch_size} must be >= 1")
         if not self.target_entropy > 0 or not self.margin >= 0:

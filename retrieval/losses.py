@@ -40,7 +40,7 @@ from typing import Literal
 import torch
 import torch.nn.functional as F
 
-from toolkit.config import param
+from toolkit.config import check_fields, param
 
 LOSS_SETS: tuple[str, ...] = ("self", "self+desc", "full")
 
@@ -53,7 +53,7 @@ class LossConfig:
     contrastive: Literal["infonce", "paper"] = param(
         "infonce", "L_self form: infonce (exp(cos/T)) or paper (raw cosine ratio, eq. 5)"
     )
-    temperature: float = param(0.05, "InfoNCE temperature T (0.1 let L_desc collapse Z)")
+    temperature: float = param(0.05, "InfoNCE temperature T (0.1 let L_desc collapse Z)", "> 0")
     symmetric: bool = param(
         True, "also anchor each candidate (its original = positive); the paper anchors originals"
     )
@@ -61,19 +61,21 @@ class LossConfig:
         5.0,
         "drop negatives within this distance [m] of the anchor (they are true matches for "
         "recall at 5 m); 0 = every other sample is a negative (the paper)",
+        ">= 0",
     )
     lambda_adv: float = param(
-        0.01, "weight of L_adv (seed 002 IV-C: 0.1; see the module docstring)"
+        0.01, "weight of L_adv (seed 002 IV-C: 0.1; see the module docstring)", ">= 0"
     )
     lambda_desc: float = param(
-        0.01, "weight of L_desc (seed 002 IV-C: 0.1; see the module docstring)"
+        0.01, "weight of L_desc (seed 002 IV-C: 0.1; see the module docstring)", ">= 0"
     )
     adv_form: Literal["nonsaturating", "saturating"] = param(
         "nonsaturating", "G's adversarial loss: nonsaturating (swapped labels) or saturating"
     )
-    eps: float = param(1e-6, "paper form: lower clamp of the cosines")
+    eps: float = param(1e-6, "paper form: lower clamp of the cosines", "> 0")
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if not self.temperature > 0:
             raise ValueError(f"temperature must be positive, got {self.temperature}")
         if self.negative_exclusion_m < 0:

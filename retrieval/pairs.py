@@ -24,15 +24,20 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from toolkit.config import param
+from toolkit.config import check_fields, param
 
 
 @dataclass(frozen=True)
 class PairConfig:
-    d_lambda_m: float = param(3.5, "candidate matches lie within this distance [m] (d_lambda)")
-    max_heading_deg: float = param(30.0, "largest heading difference of a candidate [deg]")
+    d_lambda_m: float = param(
+        3.5, "candidate matches lie within this distance [m] (d_lambda)", "> 0"
+    )
+    max_heading_deg: float = param(
+        30.0, "largest heading difference of a candidate [deg]", "[0, 180]"
+    )
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if not self.d_lambda_m > 0:
             raise ValueError(f"d_lambda_m must be positive, got {self.d_lambda_m}")
         if not 0 <= self.max_heading_deg <= 180:

@@ -52,7 +52,7 @@ from retrieval.losses import (
 from retrieval.pairs import PairConfig, Pairs, database_indices, mine_pairs
 from toolkit import augment
 from toolkit.augment import AugmentConfig, AugmentParams
-from toolkit.config import from_dict, param, to_dict
+from toolkit.config import check_fields, from_dict, param, to_dict
 from toolkit.errors import ConfigError, DatasetError
 from toolkit.inputs import stack_inputs
 from toolkit.preprocess import PreprocessResult, open_stacks
@@ -89,15 +89,19 @@ class DescriptorTrainConfig:
     optimizer: Literal["adam", "sgd"] = param(
         "adam", "optimizer of G and D: adam (seed 002 IV-A) or plain sgd (no momentum)"
     )
-    lr: float = param(2e-5, "learning rate of G and D (seed 002 IV-A: Adam at 2e-5)")
-    lr_step_epochs: int = param(25, "multiply the learning rate by lr_gamma every N epochs")
-    lr_gamma: float = param(0.5, "learning-rate factor per step (seed 002: halved)")
-    betas: tuple[float, float] = param((0.9, 0.999), "Adam betas")
-    val_radius_m: float = param(5.0, "validation: a retrieval within this distance [m] is right")
-    database_spacing_m: float = param(
-        0.0, "validation database: training images every N m of path (0 = all)"
+    lr: float = param(2e-5, "learning rate of G and D (seed 002 IV-A: Adam at 2e-5)", "> 0")
+    lr_step_epochs: int = param(25, "multiply the learning rate by lr_gamma every N epochs", ">= 1")
+    lr_gamma: float = param(0.5, "learning-rate factor per step (seed 002: halved)", "(0, 1]")
+    betas: tuple[float, float] = param((0.9, 0.999), "Adam betas", "[0, 1)")
+    val_radius_m: float = param(
+        5.0, "validation: a retrieval within this distance [m] is right", "> 0"
     )
-    embed_batch_size: int = param(64, "images per forward pass when embedding for validation")
+    database_spacing_m: float = param(
+        0.0, "validation database: training images every N m of path (0 = all)", ">= 0"
+    )
+    embed_batch_size: int = param(
+        64, "images per forward pass when embedding for validation", ">= 1"
+    )
     val_other_traversals: bool = param(
         True, "validation retrieves from the other traversals only (as test queries must)"
     )
@@ -108,6 +112,7 @@ class DescriptorTrainConfig:
     )
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if not self.lr > 0 or self.lr_step_epochs < 1 or not 0 < self.lr_gamma <= 1:
             raise ValueError("lr must be > 0, lr_step_epochs >= 1 and lr_gamma in (0, 1]")
         if not self.val_radius_m > 0:

@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 from toolkit.bev import BEVConfig, cell_indices, mnth_image
-from toolkit.config import param
+from toolkit.config import check_fields, param
 from toolkit.errors import ConfigError
 from toolkit.geometry import invert, transform_points
 from toolkit.registration import Registration, RegistrationConfig, register
@@ -68,28 +68,36 @@ TRUTH_REGISTRATION = RegistrationConfig(global_below_fitness=0.3)
 class GroundTruthConfig:
     """How change ground truth is made (defaults: seeds 000/001 plus the tolerances above)."""
 
-    cell_m: float = param(0.3, "evaluation cell side [m] (seed 000's 0.3 m grid)")
+    cell_m: float = param(0.3, "evaluation cell side [m] (seed 000's 0.3 m grid)", "> 0")
     th_percent: float = param(
-        20.0, "a cell is changed when |live - map| MNTH exceeds this % of 1 (seed 001 TH)"
+        20.0,
+        "a cell is changed when |live - map| MNTH exceeds this % of 1 (seed 001 TH)",
+        "[0, 100]",
     )
     cr_percent: float = param(
         30.0,
         "a region is changed when changed / occupied cells exceeds this % (seed 001 CR; "
         "read by the scorers: toolkit.metrics.region_level)",
+        "[0, 100]",
     )
     tolerance_cells: int = param(
-        2, "a height matched within this many cells is no change (0: seeds' cell-wise rule)"
+        2, "a height matched within this many cells is no change (0: seeds' cell-wise rule)", ">= 0"
     )
     visibility: bool = param(True, "count a change only where the other side could see the cell")
-    azimuth_bin_deg: float = param(2.0, "azimuth bin of the visibility model [deg]")
-    k_nearest: int = param(1, "map scans accumulated into the local map (nearest by position)")
-    radius_m: float = param(6.0, "only map scans within this distance of the live pose [m]")
-    crop_margin_m: float = param(5.0, "local map kept within the window half-diagonal + this [m]")
+    azimuth_bin_deg: float = param(2.0, "azimuth bin of the visibility model [deg]", "(0, 90]")
+    k_nearest: int = param(
+        1, "map scans accumulated into the local map (nearest by position)", ">= 1"
+    )
+    radius_m: float = param(6.0, "only map scans within this distance of the live pose [m]", "> 0")
+    crop_margin_m: float = param(
+        5.0, "local map kept within the window half-diagonal + this [m]", ">= 0"
+    )
     registration: RegistrationConfig = param(  # noqa: RUF009 (frozen, so sharing one is safe)
         TRUTH_REGISTRATION, "live-to-map registration (the dataset pose is the prior)"
     )
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if not self.cell_m > 0:
             raise ConfigError(f"GroundTruthConfig.cell_m must be > 0, got {self.cell_m}")
         for name in ("th_percent", "cr_percent"):

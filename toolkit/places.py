@@ -16,19 +16,22 @@ from typing import Any
 
 import numpy as np
 
-from toolkit.config import from_dict, param, to_dict
+from toolkit.config import check_fields, from_dict, param, to_dict
 from toolkit.errors import DatasetError
 from toolkit.io import write_text
 
 
 @dataclass(frozen=True)
 class PlaceConfig:
-    cell_m: float = param(40.0, "side of a square place cell [m] (seeds 000/001: 40 m)")
+    cell_m: float = param(40.0, "side of a square place cell [m] (seeds 000/001: 40 m)", "> 0")
     origin_x_m: float = param(0.0, "world x of a cell corner [m]")
     origin_y_m: float = param(0.0, "world y of a cell corner [m]")
-    min_images: int = param(20, "a cell is a place class with at least this many map images")
+    min_images: int = param(
+        20, "a cell is a place class with at least this many map images", ">= 1"
+    )
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if not self.cell_m > 0:
             raise ValueError(f"cell_m must be positive, got {self.cell_m}")
         if self.min_images < 1:

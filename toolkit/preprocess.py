@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from toolkit.bev import BEVConfig, preset
-from toolkit.config import param, to_dict
+from toolkit.config import check_fields, param, to_dict
 from toolkit.datasets import detect_format, list_sessions, open_session
 from toolkit.errors import ConfigError, DatasetError, ScanError
 from toolkit.io import read_json, write_json
@@ -43,8 +43,8 @@ KNOWN_HEIGHT_OFFSETS_M = {"kitti": 1.73}
 @dataclass(frozen=True)
 class PreprocessConfig:
     preset: str = param("cpu", "BEV preset: cpu (128 px, 0.6 m), wide (256, 0.3), fine (256, 0.05)")
-    size: int | None = param(None, "image side [px] (default: the preset's)")
-    resolution_m: float | None = param(None, "pixel size [m] (default: the preset's)")
+    size: int | None = param(None, "image side [px] (default: the preset's)", ">= 1")
+    resolution_m: float | None = param(None, "pixel size [m] (default: the preset's)", "> 0")
     height_offset_m: float | None = param(
         None,
         "sensor z -> height above ground [m] (default: simulator body height, KITTI "
@@ -55,6 +55,7 @@ class PreprocessConfig:
     places: PlaceConfig = field(default_factory=PlaceConfig)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         self.bev(self.height_offset_m or 0.0)  # a bad preset or value: said before any scan
 
     def bev(self, height_offset_m: float) -> BEVConfig:

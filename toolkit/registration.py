@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from toolkit.config import param
+from toolkit.config import check_fields, param
 from toolkit.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -46,33 +46,44 @@ class RegistrationConfig:
     """Every knob of :func:`register` (metres unless stated)."""
 
     voxel_sizes_m: tuple[float, ...] = param(
-        (1.0, 0.5, 0.25), "ICP voxel sizes, coarse to fine (one ICP run per scale) [m]"
+        (1.0, 0.5, 0.25), "ICP voxel sizes, coarse to fine (one ICP run per scale) [m]", "> 0"
     )
     correspondence_factor: float = param(
-        3.0, "ICP correspondence radius = this x the scale's voxel size"
+        3.0, "ICP correspondence radius = this x the scale's voxel size", "> 0"
     )
-    normal_factor: float = param(2.0, "normal estimation radius = this x the voxel size")
-    icp_iterations: int = param(30, "ICP iterations per scale")
+    normal_factor: float = param(2.0, "normal estimation radius = this x the voxel size", "> 0")
+    icp_iterations: int = param(30, "ICP iterations per scale", ">= 1")
     check_distance_m: float = param(
-        0.3, "a source point is an inlier when a target point lies this close (fitness, RMSE) [m]"
+        0.3,
+        "a source point is an inlier when a target point lies this close (fitness, RMSE) [m]",
+        "> 0",
     )
     global_below_fitness: float = param(
-        0.6, "run the global FPFH + RANSAC step when ICP from the prior scores below this fitness"
+        0.6,
+        "run the global FPFH + RANSAC step when ICP from the prior scores below this fitness",
+        "[0, 1]",
     )
     global_fallback: bool = param(True, "allow the global step (False: plain ICP from the prior)")
-    global_voxel_m: float = param(1.0, "voxel size of the FPFH features and RANSAC [m]")
-    fpfh_factor: float = param(5.0, "FPFH feature radius = this x global_voxel_m")
+    global_voxel_m: float = param(1.0, "voxel size of the FPFH features and RANSAC [m]", "> 0")
+    fpfh_factor: float = param(5.0, "FPFH feature radius = this x global_voxel_m", "> 0")
     global_max_points: int = param(
-        10_000, "at most this many voxels per cloud enter FPFH matching (seeded subsample)"
+        10_000, "at most this many voxels per cloud enter FPFH matching (seeded subsample)", ">= 1"
     )
-    ransac_iterations: int = param(100_000, "RANSAC iterations (open3d's default)")
-    ransac_confidence: float = param(0.999, "RANSAC stops early at this confidence")
-    seed: int = param(0, "seed of open3d's RANSAC (open3d.utility.random.seed): determinism")
-    min_fitness: float = param(0.5, "reject a registration whose fitness is below this")
-    max_rmse_m: float = param(0.2, "reject a registration whose inlier RMSE exceeds this [m]")
-    min_points: int = param(100, "reject when either cloud has fewer points after downsampling")
+    ransac_iterations: int = param(100_000, "RANSAC iterations (open3d's default)", ">= 1")
+    ransac_confidence: float = param(0.999, "RANSAC stops early at this confidence", "[0, 1]")
+    seed: int = param(
+        0, "seed of open3d's RANSAC (open3d.utility.random.seed): determinism", ">= 0"
+    )
+    min_fitness: float = param(0.5, "reject a registration whose fitness is below this", "[0, 1]")
+    max_rmse_m: float = param(
+        0.2, "reject a registration whose inlier RMSE exceeds this [m]", "> 0"
+    )
+    min_points: int = param(
+        100, "reject when either cloud has fewer points after downsampling", ">= 0"
+    )
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if not self.voxel_sizes_m or min(self.voxel_sizes_m) <= 0:
             raise ConfigError(
                 f"RegistrationConfig.voxel_sizes_m must be positive sizes, got {self.voxel_sizes_m}"

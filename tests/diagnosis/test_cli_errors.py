@@ -34,7 +34,7 @@ ROWS: dict[str, tuple[list[str], list[str], tuple[list[str], str], list[str]]] =
     "preprocess": (
         ["{inp}", "--out", "{out}", "--no-progress"],
         ["--size", "x"],
-        (["--resolution-m", "-1"], "resolution"),
+        (["--resolution-m", "-1"], "--resolution-m must be a number > 0"),
         ["--format", "las"],
     ),
     "info": (
@@ -46,25 +46,25 @@ ROWS: dict[str, tuple[list[str], list[str], tuple[list[str], str], list[str]]] =
     "localize": (
         ["{inp}", "--classifier", "{inp}/best.safetensors", "--json", "{out}/loc.json"],
         ["--every", "x"],
-        (["--every", "0"], "every"),
+        (["--every", "0"], "--every must be an integer >= 1"),
         ["--device", "gpu"],
     ),
     "train-classifier": (
         ["{inp}", "--out", "{out}", "--no-progress"],
         ["--train-epochs", "x"],
-        (["--train-epochs", "0"], "epochs"),
+        (["--train-epochs", "0"], "--train-epochs must be an integer >= 1"),
         ["--train-device", "gpu"],
     ),
     "train-descriptor": (
         ["{inp}", "--out", "{out}", "--no-progress"],
         ["--train-epochs", "x"],
-        (["--train-epochs", "0"], "epochs"),
+        (["--train-epochs", "0"], "--train-epochs must be an integer >= 1"),
         ["--preset", "huge"],
     ),
     "index": (
         ["{inp}", "--checkpoint", "{inp}/best.safetensors", "--out", "{out}", "--no-progress"],
         ["--k", "x"],
-        (["--k", "0"], "k"),
+        (["--k", "0"], "--k must be an integer >= 1"),
         ["--device", "gpu"],
     ),
     "detect": (
@@ -79,13 +79,13 @@ ROWS: dict[str, tuple[list[str], list[str], tuple[list[str], str], list[str]]] =
             "--no-progress",
         ],
         ["--budget", "x"],
-        (["--budget", "2"], "budget"),
+        (["--budget", "2"], "--budget must be a number in (0, 1]"),
         ["--localizer", "oracle"],
     ),
     "score": (
         ["{inp}", "--stacks", "{inp}", "--out", "{out}/scores.json", "--no-progress"],
         ["--seed", "x"],
-        (["--truth-th-percent", "-5"], "th_percent"),
+        (["--truth-th-percent", "-5"], "--truth-th-percent"),
         ["--truth", "oracle"],
     ),
     "compare": (
@@ -102,7 +102,7 @@ ROWS: dict[str, tuple[list[str], list[str], tuple[list[str], str], list[str]]] =
             "--no-progress",
         ],
         ["--wfm-windows", "x"],
-        (["--dsl-budget", "2"], "budget"),
+        (["--dsl-budget", "2"], "--dsl-budget must be a number in (0, 1]"),
         ["--truth", "oracle"],
     ),
     "multimap": (
