@@ -28,7 +28,7 @@ ROWS: dict[str, tuple[list[str], list[str], tuple[list[str], str], list[str]]] =
     "simulate": (
         ["{out}", "--no-progress"],
         ["--seed", "x"],
-        (["--change-rate", "-0.5"], "change_rate"),
+        (["--change-rate", "-0.5"], "--change-rate"),
         ["--size", "huge"],
     ),
     "preprocess": (

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from toolkit.config import from_dict, param
+from toolkit.config import FieldError, from_dict, param
 from toolkit.datasets.nclt import SESSION_DATES
 from toolkit.errors import ConfigError
 
@@ -28,7 +28,11 @@ class SimConfig:
     """The synthetic campus, its routes and the scanner (units in every help line)."""
 
     # Road network: an irregular grid whose outer ring of blocks is scenery only.
-    grid_nodes: tuple[int, int] = param((7, 7), "road intersections along x, y (>= 3 each)")
+    grid_nodes: tuple[int, int] = param(
+        (7, 7),
+        "road intersections along x, y (>= 4 each: the route drives the inner ones, the outer "
+        "ring bounds the campus; route_length_m must fit the inner grid)",
+    )
     block_size_m: tuple[float, float] = param((64.0, 92.0), "min / max road spacing [m]")
     node_jitter_m: float = param(5.0, "std of the displacement of each intersection [m]")
     grid_rotation_deg: float = param(90.0, "road grid turned by U[0, this) [deg]")
@@ -94,11 +98,24 @@ class SimConfig:
 
     def __post_init__(self) -> None:
         def check(ok: bool, name: str, what: str) -> None:
-            if not ok:
-                raise ConfigError(f"SimConfig.{name}={getattr(self, name)!r}: {what}")
+            if not ok:  # FieldError: the CLI names the flag (--grid-nodes), the library the field
+                raise FieldError("SimConfig", name, f"{what} (got {getattr(self, name)!r})")
 
-        check(min(self.grid_nodes) >= 3, "grid_nodes", "needs at least 3 x 3 intersections")
+        check(
+            min(self.grid_nodes) >= 4,
+            "grid_nodes",
+            "needs at least 4 x 4 intersections (the route drives the inner ones)",
+        )
         lo, hi = self.block_size_m
+        inner = (self.grid_nodes[0] - 2) * (self.grid_nodes[1] - 2)
+        longest = (inner - 1) * (hi + 4 * self.node_jitter_m)  # every inner node, longest blocks
+        check(
+            self.route_length_m <= longest,
+            "route_length_m",
+            f"must fit the {self.grid_nodes[0] - 2} x {self.grid_nodes[1] - 2} inner "
+            f"intersections of grid_nodes {tuple(self.grid_nodes)} (at most ~{longest:.0f} m "
+            "of self-avoiding route): raise grid_nodes or shorten the route",
+        )
         check(0 < lo <= hi, "block_size_m", "must be 0 < min <= max")
         check(
             lo > 2 * (self.road_half_width_m + self.sidewalk_m) + 10,
