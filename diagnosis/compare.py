@@ -6,7 +6,10 @@ the per-image rank correlation of their two change maps says whether they point 
 places: similar APs with a low correlation mean they fail on different windows.
 
 :func:`comparison_table` is what the demo reports per pair; :func:`compare_localizers` is the
-same from files, for ``mapdiag compare`` and the notebooks.
+same from files, for ``mapdiag compare`` and the notebooks. Its ``out`` is a run folder
+(:func:`toolkit.runfolder.open_run`, kind ``comparison``: locked, keyed by the live session,
+both checkpoints' content, the database, the detector and the truth; committed last), so a
+comparison of another configuration in the same folder is refused unless ``overwrite``.
 """
 
 from __future__ import annotations
@@ -20,11 +23,16 @@ import numpy as np
 from diagnosis.detect import DetectConfig
 from diagnosis.experiments import PairResult, diagnose_pair
 from diagnosis.maps import index_for_session, load_localizer
+from retrieval.index import INDEX_KIND
+from toolkit.config import to_dict
 from toolkit.errors import ConfigError
 from toolkit.io import write_json
-from toolkit.preprocess import PreprocessResult, open_stacks
+from toolkit.preprocess import PREPROCESS_KIND, PreprocessResult, open_stacks
+from toolkit.runfolder import Overwrite, content_id, file_digest, open_run
 
 LOCALIZERS = ("classifier", "retrieval")
+#: The run-folder kind of ``mapdiag compare``'s output.
+COMPARISON_KIND = "comparison"
 
 
 def _ranks(x: np.ndarray) -> np.ndarray:
@@ -115,6 +123,7 @@ def compare_localizers(
     index: str | Path | None = None,
     detect_config: DetectConfig | None = None,
     truth: str = "exact",
+    overwrite: Overwrite = False,
     device: str = "auto",
     progress: bool = True,
 ) -> Comparison:
@@ -123,10 +132,13 @@ def compare_localizers(
     Args:
         stacks: a ``mapdiag preprocess`` folder (or its result).
         live_session: the session to diagnose.
-        out: folder for the detections, truths, scores and ``comparison.json``.
+        out: run folder for the detections, truths, scores and ``comparison.json`` (module
+            docstring): one holding a comparison of another configuration is refused unless
+            ``overwrite``.
         classifier: the map session's classifier checkpoint (its header names the map).
         descriptor: the descriptor checkpoint.
-        index: the map session's database; default: built into ``out/index``.
+        index: the map session's database; default: built into ``out/index`` from the map
+            session's stack, which ``stacks`` must then hold.
         truth: ``exact`` (simulated worlds) or ``data`` (registration-based).
     """
     out = Path(out)
@@ -137,23 +149,55 @@ def compare_localizers(
         )
     clf, map_session = load_localizer("classifier", classifier, device=device)
     map_session = map_session or stacks.map_session
-    if index is None:
-        index = index_for_session(
-            stacks, descriptor, map_session, out / "index", device=device, progress=progress
+    if index is None and map_session not in stacks.stacks:
+        raise ConfigError(
+            f"{stacks.out}: no stack of the map session {map_session!r} (the classifier "
+            f"{classifier} is of it; the stacks hold {', '.join(stacks.stacks)}), so its "
+            "database cannot be built: pass --index (the map's `mapdiag index` folder), or "
+            f"preprocess {map_session} with the other sessions"
         )
-    ret, _ = load_localizer(
-        "retrieval", descriptor, index=index, places_csv=stacks.out / "places.csv", device=device
-    )
-    pair = diagnose_pair(
-        stacks,
-        {"classifier": clf, "retrieval": ret},
-        map_session,
-        live_session,
-        out,
-        detect_config=detect_config,
-        truth_kinds=(truth,),
-        progress=progress,
-    )
-    result = Comparison(pair, truth, comparison_table(pair, truth))
-    write_json(out / "comparison.json", {"pair": pair.name, "truth": truth, **result.table})
+    detect_config = detect_config or DetectConfig()
+    key = {
+        "live_session": live_session,
+        "map_session": map_session,
+        "classifier_sha256": file_digest(classifier),
+        "descriptor_sha256": file_digest(descriptor),
+        "index": str(Path(index).resolve()) if index is not None else None,
+        "detect": to_dict(detect_config),
+        "truth": truth,
+        "stacks": str(stacks.out.resolve()),
+    }
+    inputs = {
+        "stacks": content_id(stacks.out, PREPROCESS_KIND),
+        "index": content_id(index, INDEX_KIND) if index is not None else None,
+    }
+    reads = [stacks.out, Path(classifier), Path(descriptor)]
+    reads += [Path(index)] if index is not None else []
+    with open_run(
+        out, COMPARISON_KIND, key, inputs=inputs, overwrite=overwrite, reads=reads
+    ) as run:  # fmt: skip
+        # Recomputed even when done: the pair's detections and truths are reused from
+        # their own (keyed) folders inside ``out``, and the pair is what is shown.
+        run.begin()
+        if index is None:
+            index = index_for_session(
+                stacks, descriptor, map_session, out / "index", device=device, progress=progress
+            )
+        ret, _ = load_localizer(
+            "retrieval", descriptor, index=index, places_csv=stacks.out / "places.csv",
+            device=device,
+        )  # fmt: skip
+        pair = diagnose_pair(
+            stacks,
+            {"classifier": clf, "retrieval": ret},
+            map_session,
+            live_session,
+            out,
+            detect_config=detect_config,
+            truth_kinds=(truth,),
+            progress=progress,
+        )
+        result = Comparison(pair, truth, comparison_table(pair, truth))
+        write_json(out / "comparison.json", {"pair": pair.name, "truth": truth, **result.table})
+        run.commit(files=["comparison.json"])
     return result

@@ -19,7 +19,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--index", type=Path, help="the map's `mapdiag index` folder (default: built in OUT/index)"
     )
-    parser.add_argument("--out", type=Path, required=True, help="folder to write")
+    parser.add_argument("--out", type=Path, required=True, help="run folder to write")
+    parser.add_argument(
+        "--overwrite", action="store_true", help="replace a comparison of other settings in --out"
+    )
     parser.add_argument(
         "--truth", choices=["exact", "data"], default="exact",
         help="exact (simulator object ids) or data (registration + height differencing)",
@@ -42,6 +45,7 @@ def run(args: argparse.Namespace) -> int:
         index=args.index,
         detect_config=config_from_args(args),
         truth=args.truth,
+        overwrite=args.overwrite,
         device=args.device,
         progress=not args.no_progress,
     )

@@ -128,8 +128,6 @@ def test_multimap_out_is_a_run_folder(
     ckpt, out = tiny_classifier_run / "best.safetensors", tmp_path / "mm"
     first = ("--sessions", "2012-01-22", "2012-03-31")
     assert _multimap(tiny_stacks, ckpt, out, *first) == 0
-    manifest = read_manifest(out, multimap.MULTIMAP_KIND)
-    assert manifest["key"]["sessions"] == ["2012-01-22", "2012-03-31"]
     written = (out / "multimap.json").read_bytes()
     shown = capsys.readouterr().out
     # the same command: read back, not recomputed, the same table shown
@@ -141,6 +139,8 @@ def test_multimap_out_is_a_run_folder(
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "sessions" in err and "--overwrite" in err
     assert (out / "multimap.json").read_bytes() == written
+    manifest = read_manifest(out, multimap.MULTIMAP_KIND)
+    assert manifest["key"]["sessions"] == ["2012-01-22", "2012-03-31"]
     # --overwrite replaces it
     assert _multimap(tiny_stacks, ckpt, out, *other, "--overwrite") == 0
     assert json.loads((out / "multimap.json").read_text())["maps"] == ["2012-01-22", "2012-08-04"]
