@@ -90,6 +90,8 @@ class ClassifierTraining:
                 params, lr=config.lr, weight_decay=config.weight_decay
             )
         epochs = config.train.epochs
+        #: Cosine decay is laid out over the total epochs: ``--resume`` may not change them.
+        self.schedule_spans_epochs = config.lr_step_epochs <= 0
         self.scheduler: torch.optim.lr_scheduler.LRScheduler = (
             torch.optim.lr_scheduler.StepLR(self.optimizer, config.lr_step_epochs, gamma=0.5)
             if config.lr_step_epochs > 0

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -290,8 +291,6 @@ class DescriptorIndex:
     @classmethod
     def load(cls, folder: str | Path, nprobe: int | None = None) -> DescriptorIndex:
         """Reopen a folder written by :meth:`save` (``nprobe`` overrides the saved one)."""
-        faiss = import_faiss()
-
         folder = Path(folder)
         read_manifest(folder, INDEX_KIND, "build it with `mapdiag index`")
         header = read_json(folder / "header.json")
@@ -300,7 +299,7 @@ class DescriptorIndex:
                 f"{folder}: index version {header.get('version')} != {INDEX_VERSION}; rebuild it"
             )
         config = from_dict(IndexConfig, header["config"])
-        index: Any = faiss.read_index(str(folder / "index.faiss"))
+        index = read_faiss(folder / "index.faiss")
         if hasattr(index, "nprobe"):
             index.nprobe = min(nprobe or config.nprobe, int(index.nlist))
         arrays = {name: read_npy(folder / f"{name}.npy") for name in _ARRAYS}
@@ -312,6 +311,27 @@ class DescriptorIndex:
             session_names=header["session_names"],
             header={k: v for k, v in header.items() if k not in fixed},
         )
+
+
+def read_faiss(path: str | Path) -> Any:
+    """A faiss index file; :class:`DatasetError` naming it when it is missing, truncated or
+    corrupt (faiss raises a RuntimeError quoting its C++ source)."""
+    faiss = import_faiss()
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: faiss index file not found")
+    try:
+        return faiss.read_index(str(path))
+    except RuntimeError as exc:
+        size = path.stat().st_size
+        found = re.search(r"read error in .*?: (\d+) != (\d+)", str(exc))
+        why = (
+            f"truncated faiss index ({size} bytes; a read of {found.group(2)} bytes got "
+            f"{found.group(1)})"
+            if found
+            else "truncated or corrupt faiss index"
+        )
+        raise DatasetError(f"{path}: {why}; build the index again with `mapdiag index`") from exc
 
 
 def _column(values: np.ndarray, n: int, name: str) -> np.ndarray:

@@ -291,6 +291,10 @@ def make_optimizer(module: nn.Module, config: DescriptorTrainConfig) -> torch.op
 class DescriptorTraining:
     """One training run of ``G`` and ``D`` (see :class:`toolkit.training.Trainable`)."""
 
+    #: Step decay does not depend on the total epochs: a finished run resumed with more
+    #: epochs ends where a fresh run of those epochs ends.
+    schedule_spans_epochs = False
+
     def __init__(self, config: DescriptorTrainConfig, data: DescriptorData, dist: Dist) -> None:
         self.config, self.data, self.dist = config, data, dist
         self.device = process_device(config.train, dist)

@@ -24,3 +24,21 @@ class ScanError(MapdiagError, ValueError):
         self.path = Path(path)
         self.reason = reason
         super().__init__(f"{self.path}: {reason}")
+
+
+class TrainingError(MapdiagError):
+    """Training cannot go on: it diverged (a non-finite loss or weights), naming the run folder
+    and the epoch."""
+
+
+class DiskFullError(MapdiagError, OSError):
+    """Writing ``path`` failed for lack of room on its disk (or quota); nothing was left behind
+    (the temp file is removed)."""
+
+    def __init__(self, path: Path | str, reason: str = "no space left on device") -> None:
+        super().__init__(f"{path}: {reason}")
+        self.path = Path(path)
+        self.filename = str(path)
+
+    def __str__(self) -> str:
+        return str(self.args[0])

@@ -14,6 +14,15 @@ interrupted -- needs ``resume`` (same key) or ``overwrite`` (start afresh); a ru
 key is refused by field unless ``overwrite``. Nothing, not even ``config.json``, is written
 before these checks pass. The manifest is committed when training ends, and
 :func:`check_trained` refuses a checkpoint of an unfinished or mixed run.
+
+Divergence is not "best": after every epoch the losses and every tensor of the state are
+checked; a NaN or an infinity stops training with :class:`~toolkit.errors.TrainingError`
+(naming the run folder and the epoch) before anything of that epoch is written, so
+``last.safetensors`` keeps the last good epoch and the run stays unfinished. ``--resume``
+continues the same schedule: a run trained further than the epochs asked, or one whose
+learning-rate schedule spans its total epochs (cosine: :attr:`Trainable.schedule_spans_epochs`)
+resumed with another total, is refused -- it would end elsewhere than a fresh run of the same
+key.
 """
 
 from __future__ import annotations
@@ -34,19 +43,23 @@ import numpy as np
 import torch
 import torch.distributed as torch_dist
 
-from toolkit.checkpoint import CheckpointError, load_checkpoint, read_header, save_checkpoint
+from toolkit.checkpoint import (  # TRAINING_KIND and check_trained are re-exported here
+    TRAINING_KIND,
+    load_checkpoint,
+    read_header,
+    save_checkpoint,
+)
+from toolkit.checkpoint import check_trained as check_trained
 from toolkit.config import check_fields, param
-from toolkit.errors import ConfigError
+from toolkit.errors import ConfigError, TrainingError
 from toolkit.io import write_json, write_text
 from toolkit.runfolder import (
-    MANIFEST,
     Overwrite,
     Run,
     describe_difference,
     fingerprint,
     key_difference,
     open_run,
-    read_manifest,
 )
 
 log = logging.getLogger(__name__)
@@ -64,9 +77,17 @@ class TrainConfig:
         check_fields(self)
 
 
-TRAINING_KIND = "training run"
 #: A run folder from before manifests holds these; it can be resumed, not overwritten silently.
 LEGACY_FILES = ("last.safetensors", "best.safetensors", "metrics.csv", "config.json")
+#: What a training run writes in its folder, besides the manifest.
+RUN_FILES = (
+    "last.safetensors",
+    "last.json",
+    "best.safetensors",
+    "best.json",
+    "metrics.csv",
+    "config.json",
+)
 #: Header fields that do not define the run: where things were, how it ran, what it found.
 NOT_KEY = ("runtime", "stacks", "stack", "versions", "run", "pairs")
 
@@ -216,6 +237,10 @@ class Trainable(Protocol):
     def validate(self) -> dict[str, float]:
         """Validation metrics on the validation split (never on test sessions)."""
 
+    # Optional: ``schedule_spans_epochs: bool`` -- whether the learning-rate schedule is laid
+    # out over the run's total epochs (cosine), so a resumption may not change the total.
+    # Read with getattr; a task that does not say is taken to (``--resume`` then keeps epochs).
+
 
 @dataclass
 class FitResult:
@@ -251,19 +276,32 @@ def run_key(header: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in header.items() if k not in NOT_KEY}
 
 
-def check_trained(path: str | Path) -> None:
-    """Refuse a checkpoint whose run folder is unfinished or mixed (its ``run`` is not the
-    folder's). A checkpoint without a run-folder manifest beside it is taken as it is."""
-    path = Path(path)
-    if not (path.parent / MANIFEST).exists():
-        return
-    hint = "finish it with --resume, or use a checkpoint of a finished run"
-    manifest = read_manifest(path.parent, TRAINING_KIND, hint)
-    run = read_header(path).get("run")
-    if run is not None and run != manifest["fingerprint"]:
-        raise CheckpointError(
-            f"{path}: not a checkpoint of the run in {path.parent} (another run's file)"
-        )
+def _non_finite_state(state: Any, prefix: str = "") -> str | None:
+    """The dotted name of the first floating-point tensor of a nested state holding a NaN or
+    an infinity (None: every one is finite)."""
+    if isinstance(state, torch.Tensor):
+        finite = not state.is_floating_point() or bool(torch.isfinite(state).all())
+        return None if finite else prefix
+    items: Any = ()
+    if isinstance(state, dict):
+        items = state.items()
+    elif isinstance(state, (list, tuple)):
+        items = enumerate(state)
+    for key, value in items:
+        found = _non_finite_state(value, f"{prefix}.{key}" if prefix else str(key))
+        if found is not None:
+            return found
+    return None
+
+
+def divergence(losses: dict[str, float], state: dict[str, Any]) -> str | None:
+    """What says an epoch diverged ("loss nan", "non-finite weights in model.fc.weight"), or
+    None when its losses and every tensor of its state are finite."""
+    for name, value in losses.items():
+        if not np.isfinite(value):
+            return f"{name} {value}"
+    found = _non_finite_state(state)
+    return None if found is None else f"non-finite weights in {found}"
 
 
 def _check_start(run: Run, last_path: Path, resume: bool) -> None:
@@ -282,6 +320,41 @@ def _check_start(run: Run, last_path: Path, resume: bool) -> None:
                 f"{last_path}: --resume with another configuration than the checkpoint's "
                 f"({describe_difference(found)}); pass --overwrite to start afresh"
             )
+
+
+def _check_schedule(
+    run: Run, last_path: Path, epochs: int, spans: bool, overwrite: Overwrite
+) -> None:
+    """Refuse to resume a run that would not end where a fresh run of ``epochs`` (the same
+    key) ends: one trained further than ``epochs`` already, or one whose schedule spans its
+    total epochs (``spans``) trained for another total. Under ``overwrite="stale"`` (a
+    pipeline's own folder) such a run is replaced instead."""
+    if not last_path.exists():
+        return
+    saved = read_header(last_path)
+    was = (saved.get("runtime") or {}).get("epochs")
+    if was is None or int(was) == epochs:
+        return
+    done = int(saved.get("epoch", -1)) + 1
+    if done > epochs:
+        why = f"has trained {done} epochs already, more than the {epochs} asked"
+    elif spans:
+        why = (
+            f"was trained with epochs={was}; --resume continues the same schedule (its "
+            f"learning rate follows epochs={was}, a fresh {epochs}-epoch run's does not)"
+        )
+    else:
+        return
+    if overwrite == "stale":
+        log.info("%s: replacing the run there (it %s)", run.folder, why)
+        for name in RUN_FILES:
+            (run.folder / name).unlink(missing_ok=True)
+        run.previous, run.done = None, False
+        return
+    raise ConfigError(
+        f"{run.folder}: the run there {why}; train into a new --out or pass --overwrite "
+        f"(or resume it with --train-epochs {was})"
+    )
 
 
 def fit(
@@ -318,6 +391,8 @@ def fit(
             )
             run = stack.enter_context(opened)
             _check_start(run, run_dir / "last.safetensors", resume)
+            spans = bool(getattr(task, "schedule_spans_epochs", True))
+            _check_schedule(run, run_dir / "last.safetensors", epochs, spans, overwrite)
         if dist.active:
             torch_dist.barrier()  # rank 0 has checked (and perhaps emptied) the folder
         return _fit(
@@ -358,12 +433,16 @@ def _fit(
     for epoch in range(start, epochs):
         t0 = time.perf_counter()
         losses = all_reduce_mean(task.train_epoch(epoch, progress and dist.is_main), dist)
+        diverged = divergence(losses, task.state())
+        if diverged is not None:
+            raise TrainingError(_diverged(run_dir, epoch, epochs, diverged, last_path))
         val = task.validate()
         if select_metric not in val:
             raise ConfigError(f"validation returned {sorted(val)}, not {select_metric!r}")
         row = {"epoch": float(epoch), **losses, **val, "seconds": time.perf_counter() - t0}
         history.append(row)
-        improved = better(val[select_metric], best)
+        metric = val[select_metric]
+        improved = bool(np.isfinite(metric)) and better(metric, best)
         if improved:
             best, best_epoch = float(val[select_metric]), epoch
         if dist.is_main:
@@ -391,3 +470,17 @@ def _fit(
         best, best_epoch = float(saved["best_metric"]), int(saved["best_epoch"])
         history = read_metrics(metrics_path)
     return FitResult(run_dir, best_path, last_path, best_epoch, best, history)
+
+
+def _diverged(run_dir: Path, epoch: int, epochs: int, what: str, last_path: Path) -> str:
+    """The one line of a diverged epoch: where, when, what, what was kept, what to do."""
+    kept = (
+        f"{last_path.name} keeps epoch {epoch}/{epochs}, the last good one"
+        if last_path.exists()
+        else "no epoch finished before it"
+    )
+    return (
+        f"{run_dir}: training diverged in epoch {epoch + 1}/{epochs} ({what}); nothing of "
+        f"that epoch was saved and the run is left unfinished ({kept}); train again with a "
+        "lower --lr (or check the data) with --overwrite or into a new --out"
+    )

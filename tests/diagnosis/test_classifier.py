@@ -103,10 +103,11 @@ class TestTraining:
     def test_resume_names_the_epoch_as_shown(
         self, stacks: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
     ) -> None:
-        """Regression: resuming logged "after epoch 0" for the epoch shown as "epoch 1/2"."""
-        one = tiny(train={**TINY_CLASSIFIER["train"], "epochs": 1})
+        """Regression: resuming logged "after epoch 0" for the epoch shown as "epoch 1/2".
+        (Step decay: a cosine schedule spans the epochs, and --resume may not change them.)"""
+        one = tiny(lr_step_epochs=1, train={**TINY_CLASSIFIER["train"], "epochs": 1})
         train_classifier(stacks, tmp_path / "run", one, progress=False)
-        two = tiny(train={**TINY_CLASSIFIER["train"], "epochs": 2})
+        two = tiny(lr_step_epochs=1, train={**TINY_CLASSIFIER["train"], "epochs": 2})
         with caplog.at_level(logging.INFO, logger="toolkit.training"):
             train_classifier(stacks, tmp_path / "run", two, resume=True, progress=False)
         shown = [r.getMessage() for r in caplog.records if r.name == "toolkit.training"]
