@@ -310,6 +310,20 @@ def point_scores(
     }
 
 
+def nothing_to_score(truths: Sequence[CellTruth]) -> str | None:
+    """Why every AP against ``truths`` is undefined (no scoreable image holds a changed
+    cell), in words for a one-line message; None when there is something to score."""
+    accepted = [t for t in truths if t.accepted]
+    if not truths:
+        return "there are no live images"
+    if not accepted:
+        return f"none of its {len(truths)} live images registered to the map"
+    if any(t.changed.any() for t in accepted):
+        return None
+    kept = "" if len(accepted) == len(truths) else f" ({len(accepted)} of {len(truths)} scored)"
+    return f"no changed cell in any of its live images{kept}"
+
+
 def render_scores(title: str, scores: dict[str, Any]) -> str:
     """A few lines: every AP beside its positive rate (the random baseline's expected AP)."""
     c, r = scores["cell"], scores["region"]

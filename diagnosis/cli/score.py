@@ -24,7 +24,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from diagnosis.detect import Detection
-    from diagnosis.scoring import ScoreConfig, render_scores, score_detection, truths_for
+    from diagnosis.scoring import (
+        ScoreConfig,
+        nothing_to_score,
+        render_scores,
+        score_detection,
+        truths_for,
+    )
     from toolkit.config import from_args
     from toolkit.errors import ConfigError
     from toolkit.io import write_json
@@ -37,12 +43,24 @@ def run(args: argparse.Namespace) -> int:
     if not map_session:
         raise ConfigError("the detection records no map session: pass --map-session")
     live = detection.meta["live_session"]
+    if live == map_session:
+        raise ConfigError(
+            f"{args.detection}: the live session {live} is the map session: nothing changed "
+            "between them, so there is no changed cell to score (every AP would be NaN); "
+            "score a detection of another season, or pass --map-session <another session>"
+        )
     if live in stacks.stacks:
         detection.check_stack(stacks.stacks[live])
     truths = truths_for(
         stacks, map_session, live, detection.image_ids, args.truth, config.truth,
         cache=args.detection, progress=not args.no_progress,
     )  # fmt: skip
+    why = nothing_to_score(truths)
+    if why:
+        raise ConfigError(
+            f"{args.detection}: nothing to score against the {args.truth} truth of "
+            f"{map_session} -> {live}: {why}, so every AP is undefined (NaN)"
+        )
     oracle = (
         truths
         if args.truth == "data"
