@@ -188,9 +188,6 @@ def _pairs(config: DemoConfig, sessions: list[str]) -> list[tuple[str, str]]:
 
 
 DEMO_KIND = "demo"
-#: What a demo folder holds before its manifest (an older demo, or the world simulated into
-#: it first): it is taken as the demo's, not refused.
-LEGACY_FILES = ("config.json", "metrics.json", "data", "runs")
 
 
 def run_demo(
@@ -209,7 +206,8 @@ def run_demo(
     config = config or DemoConfig()
     out = Path(out)
     key = {k: v for k, v in to_dict(config).items() if k != "device"}
-    with open_run(out, DEMO_KIND, key, overwrite=overwrite, legacy=LEGACY_FILES) as run:
+    reads = [config.data] if config.data else []
+    with open_run(out, DEMO_KIND, key, overwrite=overwrite, reads=reads) as run:
         run.begin()
         result = _run_demo(out, config, progress)
         run.commit(files=["config.json", "metrics.json", result.report.name])

@@ -41,8 +41,6 @@ from toolkit.training import Dist
 log = logging.getLogger(__name__)
 
 DETECTION_KIND = "detection"
-#: A detection folder from before manifests holds this; it is rewritten, not refused.
-LEGACY_FILES = ("detection.json",)
 
 
 @dataclass(frozen=True)
@@ -101,7 +99,7 @@ class Detection:
         refuse a detection of another ``key``; default key: the meta)."""
         out = Path(out)
         key = key if key is not None else {"meta": self.meta}
-        with open_run(out, DETECTION_KIND, key, overwrite=overwrite, legacy=LEGACY_FILES) as run:
+        with open_run(out, DETECTION_KIND, key, overwrite=overwrite) as run:
             run.begin()
             self.write(out)
             run.commit()
@@ -203,7 +201,8 @@ def detect(
     key = detection_key(localizer, stack, config, ids, map_session)
     if twins is not None:
         key["map"] = {"session": twins.session, "stack": twins.content}
-    with open_run(out, DETECTION_KIND, key, overwrite=overwrite, legacy=LEGACY_FILES) as run:
+    reads = [stack.path] + ([map_stack.path] if map_stack is not None else [])
+    with open_run(out, DETECTION_KIND, key, overwrite=overwrite, reads=reads) as run:
         if run.done and not dist.active:  # (the other ranks are computing their share)
             log.info("%s: up to date, skipped", out)
             return Detection.load(out)

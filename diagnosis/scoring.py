@@ -42,6 +42,7 @@ from toolkit.metrics import (
 )
 from toolkit.preprocess import PreprocessResult
 from toolkit.registration import Registration
+from toolkit.runfolder import record_entry
 
 log = logging.getLogger(__name__)
 
@@ -184,6 +185,7 @@ def truths_for(
             )
     if path is not None:
         save_truths(path, truths, key)
+        record_entry(path.parent, path.name)
     return truths
 
 

@@ -250,4 +250,5 @@ def train_classifier(
         overwrite=overwrite,
         resolved=to_dict(config),
         progress=progress,
+        reads=[stacks.out],
     )

@@ -579,5 +579,6 @@ def train_descriptor(
         overwrite=overwrite,
         resolved=to_dict(config),
         progress=progress,
+        reads=[stack.path],
     )
     return DescriptorFit(**vars(result), pairs=data.pairs.summary())

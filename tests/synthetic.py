@@ -57,12 +57,22 @@ def preprocess_folder(
 ) -> Path:
     """Commit ``out`` (holding ``stacks``) as a `mapdiag preprocess` output, readable with
     :func:`toolkit.preprocess.open_stacks`."""
+    import shutil
+
     from toolkit.preprocess import PREPROCESS_KIND, commit_stacks
 
-    with open_run(out, PREPROCESS_KIND, {"format": "synthetic"}, overwrite=True) as run:
+    # The stacks were written first; a run folder only takes what its writer puts there, so
+    # they move in once it is open (as `preprocess` writes them inside its open run).
+    staging = out.with_name(out.name + ".staging")
+    out.rename(staging)
+    with open_run(out, PREPROCESS_KIND, {"format": "synthetic"}) as run:
         run.begin()
+        for name, stack in stacks.items():
+            shutil.move(str(staging / Path(stack.path).name), str(out / name))
+        staging.rmdir()
+        moved = {name: ImageStack(out / name) for name in stacks}
         info = {"data": None, "format": "synthetic", "bev": None}
-        commit_stacks(run, stacks, places, map_session, info)
+        commit_stacks(run, moved, places, map_session, info)
     return out
 
 

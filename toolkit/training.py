@@ -34,7 +34,7 @@ import logging
 import os
 import random
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, Protocol
@@ -77,8 +77,6 @@ class TrainConfig:
         check_fields(self)
 
 
-#: A run folder from before manifests holds these; it can be resumed, not overwritten silently.
-LEGACY_FILES = ("last.safetensors", "best.safetensors", "metrics.csv", "config.json")
 #: What a training run writes in its folder, besides the manifest.
 RUN_FILES = (
     "last.safetensors",
@@ -370,8 +368,10 @@ def fit(
     overwrite: Overwrite = False,
     resolved: dict[str, Any] | None = None,
     progress: bool = True,
+    reads: Sequence[str | Path] = (),
 ) -> FitResult:
-    """Train ``task`` for ``epochs`` with per-epoch checkpoints in ``run_dir``.
+    """Train ``task`` for ``epochs`` with per-epoch checkpoints in ``run_dir`` (which may not
+    be, hold or sit inside the training data ``reads``).
 
     ``run_dir/last.safetensors`` is written after every epoch and ``best.safetensors`` when
     ``select_metric`` (from :meth:`Trainable.validate`) improves. With ``resume=True`` training
@@ -387,7 +387,7 @@ def fit(
         run = None
         if dist.is_main:
             opened = open_run(
-                run_dir, TRAINING_KIND, run_key(header), overwrite=overwrite, legacy=LEGACY_FILES
+                run_dir, TRAINING_KIND, run_key(header), overwrite=overwrite, reads=reads
             )
             run = stack.enter_context(opened)
             _check_start(run, run_dir / "last.safetensors", resume)

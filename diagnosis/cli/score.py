@@ -35,6 +35,7 @@ def run(args: argparse.Namespace) -> int:
     from toolkit.errors import ConfigError
     from toolkit.io import write_json
     from toolkit.preprocess import open_stacks
+    from toolkit.runfolder import record_entry
 
     config = from_args(ScoreConfig, args)
     detection = Detection.load(args.detection)
@@ -78,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
     scores = score_detection(detection, truths, stacks=stacks, oracle_truths=oracle, config=config)
     out = args.out or args.detection / f"scores_{args.truth}.json"
     write_json(out, scores)
+    record_entry(out.parent, out.name)  # a detection's own scores go when it is replaced
     print(render_scores(f"{map_session} -> {live} ({args.truth} truth)", scores))
     print(f"scores written to {out}")
     return 0
