@@ -195,7 +195,7 @@ def _coerce(name: str, tp: Any, value: Any) -> Any:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
             raise ConfigError(f"option {name!r} expects an integer, got {value!r}")
         if name == "seed" and value < 0:  # numpy's SeedSequence takes no negative seed
-            raise ConfigError(f"option 'seed' must be a non-negative integer, got {value!r}")
+            raise FieldError("", name, f"must be an integer >= 0 (got {value!r})")
         return int(value)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -222,7 +222,10 @@ def from_dict(cls: type[T], data: Mapping[str, Any] | None = None, **overrides: 
         raise ConfigError(
             f"unknown option(s) {unknown} for {cls.__name__}; valid options: {sorted(names)}"
         )
-    kwargs = {k: _coerce(k, hints[k], v) for k, v in merged.items()}
+    try:
+        kwargs = {k: _coerce(k, hints[k], v) for k, v in merged.items()}
+    except FieldError as exc:
+        raise FieldError(cls.__name__, exc.name, exc.problem) from None
     for k, v in kwargs.items():
         check_value(cls, k, v)
     try:

@@ -65,7 +65,7 @@ class TestFromDict:
             offset: int = param(0, "any integer")
 
         assert from_dict(Seeded, {"seed": 3, "offset": -3}) == Seeded(3, -3)
-        with pytest.raises(ConfigError, match="'seed' must be a non-negative integer, got -1"):
+        with pytest.raises(ConfigError, match=r"Seeded.seed must be an integer >= 0 \(got -1\)"):
             from_dict(Seeded, {"seed": -1})
 
     def test_replace_checks_keys(self) -> None:
