@@ -15,7 +15,7 @@ import math
 import re
 import types
 import typing
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
@@ -354,3 +354,22 @@ def given(cls: type, args: argparse.Namespace, *, prefix: str = "") -> dict[str,
         elif getattr(args, (prefix + f.name).replace("-", "_"), None) is not None:
             out[f.name] = _flag(prefix, f.name)
     return out
+
+
+def number_in(valid: str, kind: type = int) -> Callable[[str], Any]:
+    """An argparse ``type=`` for a hand-written flag: ``kind`` parsed and checked against the
+    range ``valid`` (the :func:`param` syntax), so ``--workers -1`` is one line naming it."""
+    allowed = Range.parse(valid)
+
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if (isinstance(value, float) and not math.isfinite(value)) or value not in allowed:
+            name = "an integer" if kind is int else "a finite number"
+            raise argparse.ArgumentTypeError(f"must be {name} {allowed} (got {text})")
+        return value
+
+    parse.__name__ = kind.__name__  # argparse names the type in its own messages
+    return parse

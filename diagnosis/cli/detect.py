@@ -33,13 +33,14 @@ def add_method_arguments(parser: argparse.ArgumentParser) -> None:
     """``--preset``, ``--strategy`` / ``--budget`` and every ``DetectConfig`` flag."""
     from diagnosis.detect import DetectConfig
     from toolkit.config import add_arguments as add_config
+    from toolkit.config import number_in
 
     add_preset_argument(parser)
     parser.add_argument(
         "--strategy", help="the same as --dsl-strategy (selects --method dsl)"
     )  # fmt: skip
     parser.add_argument(
-        "--budget", type=float, help="the same as --dsl-budget (selects --method dsl)"
+        "--budget", type=number_in("(0, 1]", float), help="the same as --dsl-budget (selects --method dsl)"
     )  # fmt: skip
     group = parser.add_argument_group(
         "detector settings", "--dsl-* flags (and --strategy, --budget) select --method dsl; a "

@@ -7,12 +7,17 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from toolkit.config import number_in
     from toolkit.datasets import READERS
 
     parser.add_argument("data", type=Path, help="dataset root")
     parser.add_argument("--format", choices=sorted(READERS), help="dataset format (detected)")
-    parser.add_argument("--cell", type=float, default=40.0, help="place cell size [m]")
-    parser.add_argument("--min-images", type=int, default=20, help="images for a place class")
+    parser.add_argument(
+        "--cell", type=number_in("> 0", float), default=40.0, help="place cell size [m]"
+    )
+    parser.add_argument(
+        "--min-images", type=number_in(">= 1"), default=20, help="images for a place class"
+    )
     parser.add_argument(
         "--check", action="store_true", help="read every scan to find bad ones (slow)"
     )

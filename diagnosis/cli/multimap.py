@@ -11,6 +11,7 @@ from pathlib import Path
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from diagnosis.multimap import MultiMapConfig
     from toolkit.config import add_arguments as add_config
+    from toolkit.config import number_in
 
     parser.add_argument("stacks", type=Path, help="output folder of `mapdiag preprocess`")
     parser.add_argument(
@@ -26,7 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--query", help="query session (default: the map session's held-out traversal)"
     )
     parser.add_argument(
-        "--finetune-epochs", type=int, default=2, help="epochs of each fine-tuning (default: 2)"
+        "--finetune-epochs",
+        type=number_in(">= 1"),
+        default=2,
+        help="epochs of each fine-tuning (default: 2)",
     )
     parser.add_argument(
         "--overwrite", action="store_true",

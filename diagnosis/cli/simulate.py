@@ -10,7 +10,7 @@ import argparse
 from pathlib import Path
 
 from toolkit.config import add_arguments as add_config_arguments
-from toolkit.config import from_args
+from toolkit.config import from_args, number_in
 from toolkit.sim.config import SIM_PRESETS, SimConfig, sim_config
 
 
@@ -19,12 +19,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--size", choices=list(SIM_PRESETS), default="small", help="world preset (default: small)"
     )
-    parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    parser.add_argument(
+        "--seed", type=number_in(">= 0"), default=0, help="random seed, >= 0 (default: 0)"
+    )
     parser.add_argument(
         "--overwrite", action="store_true", help="rewrite even if OUT holds a complete world"
     )
     parser.add_argument(
-        "--workers", type=int, default=None, help="processes for the scans (default: auto)"
+        "--workers",
+        type=number_in(">= 1"),
+        default=None,
+        help="processes for the scans, >= 1 (default: auto)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     group = parser.add_argument_group(

@@ -11,6 +11,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from diagnosis.update.retrieval import IndexUpdateConfig
     from diagnosis.update.selection import SelectConfig
     from toolkit.config import add_arguments as add_config
+    from toolkit.config import number_in
 
     parser.add_argument("stacks", type=Path, help="output folder of `mapdiag preprocess`")
     parser.add_argument("--map", required=True, help="the map session to update")
@@ -33,7 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="`mapdiag detect` folder of the new season on these stacks (evidence)",
     )  # fmt: skip
     parser.add_argument("--out", type=Path, required=True, help="run folder to write")
-    parser.add_argument("--eval-traversals", type=int, help="last traversals held out (default 1)")
+    parser.add_argument(
+        "--eval-traversals", type=number_in(">= 1"), help="last traversals held out (default 1)"
+    )
     parser.add_argument("--overwrite", action="store_true", help="replace another run in --out")
     parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")

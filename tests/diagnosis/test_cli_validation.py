@@ -288,3 +288,31 @@ def test_every_command_with_numbers_is_covered() -> None:
     owned_elsewhere = {"info", "multimap", "update"}  # their flags: see issue 15's other parts
     assert set(BASE) | owned_elsewhere == set(COMMANDS)
     assert isinstance(_command_parser("detect"), argparse.ArgumentParser)
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["simulate", "{t}/w", "--workers", "-1"], "argument --workers: must be an integer >= 1"),
+        (["simulate", "{t}/w", "--seed", "-1"], "argument --seed: must be an integer >= 0"),
+        (["info", "{t}/w", "--cell", "nan"], "argument --cell: must be a finite number > 0"),
+        (["info", "{t}/w", "--min-images", "0"], "argument --min-images: must be an integer >= 1"),
+        (["multimap", "{t}/s", "--classifier", "c", "--out", "{t}/o", "--finetune-epochs", "0"],
+         "argument --finetune-epochs: must be an integer >= 1"),
+        (["update", "{t}/s", "--map", "a", "--new", "b", "--out", "{t}/o",
+          "--eval-traversals", "0"], "argument --eval-traversals: must be an integer >= 1"),
+        (["detect", "{t}/s", "--live", "a", "--out", "{t}/o", "--budget", "2"],
+         "argument --budget: must be a finite number in (0, 1]"),
+    ],
+)  # fmt: skip
+def test_hand_written_flags_name_their_range(
+    tmp_path: Path, argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Regression: `simulate --workers -1` ran a whole simulation, `--seed -1` did not name the
+    flag; the other hand-written numeric flags had no range at all."""
+    with pytest.raises(SystemExit) as exited:  # argparse's own exit, status 2
+        main([a.replace("{t}", str(tmp_path)) for a in argv])
+    assert exited.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err, err
+    assert list(tmp_path.iterdir()) == []
