@@ -27,7 +27,7 @@ import torch
 
 from diagnosis.engine import run_queries
 from diagnosis.localizer import Localizer
-from toolkit.config import param, to_dict
+from toolkit.config import check_fields, param, to_dict
 from toolkit.errors import ConfigError
 from toolkit.io import read_json, write_json
 from toolkit.metrics import average_precision
@@ -45,16 +45,14 @@ RESULT = "multimap.json"
 
 @dataclass(frozen=True)
 class MultiMapConfig:
-    flag_threshold: float = param(0.5, "inconsistency rate above which a (place, map) is flagged")
-    min_queries: int = param(3, "queries a place needs before any map is flagged there")
-    majority: float = param(0.5, "fraction of the other maps that must be consistent")
+    flag_threshold: float = param(
+        0.5, "inconsistency rate above which a (place, map) is flagged", "[0, 1]"
+    )
+    min_queries: int = param(3, "queries a place needs before any map is flagged there", ">= 1")
+    majority: float = param(0.5, "fraction of the other maps that must be consistent", "[0, 1]")
 
     def __post_init__(self) -> None:
-        for name in ("flag_threshold", "majority"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must be a fraction in [0, 1], got {getattr(self, name)}")
-        if self.min_queries < 1:
-            raise ValueError(f"min_queries must be >= 1, got {self.min_queries}")
+        check_fields(self)
 
 
 @dataclass

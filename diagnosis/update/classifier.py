@@ -32,7 +32,7 @@ from diagnosis.train_classifier import ClassifierData, ClassifierTraining
 from diagnosis.update.evaluate import localized
 from diagnosis.update.head import HeadTraining, body_features, split_head
 from toolkit.checkpoint import CheckpointError, read_header
-from toolkit.config import from_dict, param, replace, to_dict
+from toolkit.config import check_fields, from_dict, param, replace, to_dict
 from toolkit.preprocess import PreprocessResult
 from toolkit.runfolder import fingerprint
 from toolkit.splits import Splits, map_splits
@@ -57,19 +57,18 @@ class ClassifierUpdateConfig:
     trainable: Literal["head", "all"] = param(
         "head", "head: fine-tune the head on cached features; all: the whole network"
     )
-    epochs: int = param(4, "fine-tuning epochs over the replay plus the selected new images")
-    lr: float = param(5e-3, "fine-tuning learning rate (cosine decay over the epochs)")
-    replay_every: int = param(2, "replay every k-th training image of the map session")
-    new_repeat: int = param(2, "each selected new image appears this many times per epoch")
+    epochs: int = param(
+        4, "fine-tuning epochs over the replay plus the selected new images", ">= 1"
+    )
+    lr: float = param(5e-3, "fine-tuning learning rate (cosine decay over the epochs)", "> 0")
+    replay_every: int = param(2, "replay every k-th training image of the map session", ">= 1")
+    new_repeat: int = param(2, "each selected new image appears this many times per epoch", ">= 1")
     from_scratch: bool = param(False, "retrain a fresh network instead (the baseline)")
-    seed: int = param(0, "seed of the fine-tuning (order, augmentation, dropout)")
+    seed: int = param(0, "seed of the fine-tuning (order, augmentation, dropout)", ">= 0")
     device: Literal["auto", "cpu", "cuda"] = param("auto", "auto, cpu or cuda")
 
     def __post_init__(self) -> None:
-        if self.epochs < 1 or self.replay_every < 1 or self.new_repeat < 1:
-            raise ValueError("epochs, replay_every and new_repeat must be >= 1")
-        if not self.lr > 0:
-            raise ValueError(f"lr must be positive, got {self.lr}")
+        check_fields(self)
 
 
 class ClassifierUpdater:

@@ -19,18 +19,19 @@ import numpy as np
 from retrieval.index import DescriptorIndex, build_index
 from retrieval.index_map import embed_stack_images
 from retrieval.localizer import RetrievalLocalizer
-from toolkit.config import param
+from toolkit.config import check_fields, param
 from toolkit.stacks import ImageStack
 
 
 @dataclass(frozen=True)
 class IndexUpdateConfig:
     drop_stale: bool = param(False, "remove map items near a re-surveyed image")
-    drop_radius_m: float = param(5.0, "drop_stale: map items this close to a new image go [m]")
+    drop_radius_m: float = param(
+        5.0, "drop_stale: map items this close to a new image go [m]", "> 0"
+    )
 
     def __post_init__(self) -> None:
-        if not self.drop_radius_m > 0:
-            raise ValueError(f"drop_radius_m must be positive, got {self.drop_radius_m}")
+        check_fields(self)
 
 
 def updated_index(

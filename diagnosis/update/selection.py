@@ -26,7 +26,7 @@ import numpy as np
 
 from diagnosis.update.halves import Halves
 from diagnosis.update.place_evidence import EvidenceConfig, PlaceEvidence
-from toolkit.config import param
+from toolkit.config import check_fields, param
 from toolkit.errors import ConfigError
 
 
@@ -35,21 +35,22 @@ class SelectConfig:
     select: Literal["diagnosis", "random", "uniform", "all"] = param(
         "diagnosis", "diagnosis, random, uniform or all"
     )
-    budget: float = param(0.2, "fraction of the new season's update-half images to re-survey")
+    budget: float = param(
+        0.2, "fraction of the new season's update-half images to re-survey", "(0, 1]"
+    )
     unit: Literal["image", "place"] = param(
         "image",
         "diagnosis: images ranked by their place's evidence, then their own failure (image), "
         "or whole places re-surveyed in evidence order (place)",
     )
     spacing_m: float = param(
-        0.0, "image unit: first pass skips images this close to one already chosen [m]"
+        0.0, "image unit: first pass skips images this close to one already chosen [m]", ">= 0"
     )
-    seed: int = param(0, "seed of the random draw")
+    seed: int = param(0, "seed of the random draw", ">= 0")
     evidence: EvidenceConfig = field(default_factory=EvidenceConfig)
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.budget <= 1.0:
-            raise ValueError(f"budget must be in (0, 1], got {self.budget}")
+        check_fields(self)
 
 
 @dataclass(frozen=True)

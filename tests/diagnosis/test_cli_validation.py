@@ -316,3 +316,25 @@ def test_hand_written_flags_name_their_range(
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err, err
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["multimap", "{t}/s", "--classifier", "c", "--out", "{t}/o", "--flag-threshold", "2"],
+         "--flag-threshold must be a number in [0, 1] (got 2.0)"),
+        (["update", "{t}/s", "--map", "a", "--new", "b", "--checkpoint", "c", "--out", "{t}/o",
+          "--budget", "0"], "--budget must be a number in (0, 1] (got 0.0)"),
+        (["update", "{t}/s", "--map", "a", "--new", "b", "--checkpoint", "c", "--out", "{t}/o",
+          "--classifier-lr", "-1"], "--classifier-lr must be a number > 0 (got -1.0)"),
+    ],
+)  # fmt: skip
+def test_multimap_and_update_settings_name_the_flag(
+    tmp_path: Path, flags: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Regression: their hand-written checks said `MultiMapConfig: ...` / `budget must be in`
+    instead of the flag."""
+    assert main([a.replace("{t}", str(tmp_path)) for a in flags]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err, err
+    assert list(tmp_path.iterdir()) == []

@@ -191,7 +191,7 @@ class TestSelection:
         halves, ev = evidence_by_hand()
         with pytest.raises(ConfigError, match="needs the place evidence"):
             select_images(halves, SelectConfig(), np.zeros(10, int))
-        with pytest.raises(ValueError, match=r"budget must be in \(0, 1\]"):
+        with pytest.raises(ValueError, match=r"SelectConfig.budget must be a number in \(0, 1\]"):
             SelectConfig(budget=0.0)
         with pytest.raises(ConfigError, match="budget"):
             budget_count(1.5, 10)
