@@ -40,7 +40,7 @@ ROWS: dict[str, tuple[list[str], list[str], tuple[list[str], str], list[str]]] =
     "info": (
         ["{inp}"],
         ["--cell", "x"],
-        (["--cell", "-5"], "cell_m"),
+        (["--cell", "-5"], "argument --cell: must be a finite number > 0"),
         ["--format", "las"],
     ),
     "localize": (
@@ -79,7 +79,7 @@ ROWS: dict[str, tuple[list[str], list[str], tuple[list[str], str], list[str]]] =
             "--no-progress",
         ],
         ["--budget", "x"],
-        (["--budget", "2"], "--budget must be a number in (0, 1]"),
+        (["--budget", "2"], "--budget: must be a finite number in (0, 1]"),
         ["--localizer", "oracle"],
     ),
     "score": (
@@ -108,7 +108,7 @@ ROWS: dict[str, tuple[list[str], list[str], tuple[list[str], str], list[str]]] =
     "multimap": (
         ["{inp}", "--classifier", "{inp}/best.safetensors", "--out", "{out}", "--no-progress"],
         ["--finetune-epochs", "x"],
-        (["--flag-threshold", "2"], "flag_threshold"),
+        (["--flag-threshold", "2"], "--flag-threshold must be a number in [0, 1]"),
         ["--device", "gpu"],
     ),
     "update": (

@@ -126,7 +126,7 @@ class TestKind:
             make(unit_vectors(20, 4), kind="ivf", nlist=50)
 
     def test_bad_config_values_raise(self) -> None:
-        with pytest.raises(ConfigError, match="nprobe must be >= 1"):
+        with pytest.raises(ConfigError, match="IndexConfig.nprobe must be an integer >= 1"):
             from_dict(IndexConfig, {"nprobe": 0})
         with pytest.raises(ConfigError, match="must be one of"):
             from_dict(IndexConfig, {"metric": "cosine"})

@@ -141,7 +141,9 @@ def test_ablations_combine_eq_4(losses: str, expected: float) -> None:
 
 
 def test_loss_config_validates() -> None:
-    with pytest.raises(ValueError, match="temperature must be positive"):
+    with pytest.raises(ValueError, match="LossConfig.temperature must be a number > 0"):
         LossConfig(temperature=0.0)
-    with pytest.raises(ValueError, match="lambda_adv and lambda_desc"):
+    with pytest.raises(
+        ValueError, match=r"LossConfig.lambda_adv must be a number >= 0 \(got -1.0\)"
+    ):
         LossConfig(lambda_adv=-1.0)

@@ -103,7 +103,7 @@ def test_no_pairs_and_bad_inputs() -> None:
     assert len(empty) == 0 and empty.draw(torch.Generator()).shape == (0,)
     with pytest.raises(ValueError, match="disagree"):
         mine_pairs(np.zeros((3, 2)), np.zeros(2), np.zeros(3))
-    with pytest.raises(ValueError, match="d_lambda_m must be positive"):
+    with pytest.raises(ValueError, match="PairConfig.d_lambda_m must be a number > 0"):
         PairConfig(d_lambda_m=0.0)
 
 

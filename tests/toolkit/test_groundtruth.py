@@ -199,9 +199,9 @@ def test_relabel_and_sweep_th() -> None:
 @pytest.mark.parametrize(
     ("field", "value", "match"),
     [
-        ("cell_m", 0.0, "cell_m must be > 0"),
-        ("th_percent", 120.0, r"th_percent must be in \[0, 100\]"),
-        ("k_nearest", 0, "k_nearest >= 1"),
+        ("cell_m", 0.0, r"GroundTruthConfig.cell_m must be a number > 0 \(got 0.0\)"),
+        ("th_percent", 120.0, r"th_percent must be a number in \[0, 100\] \(got 120.0\)"),
+        ("k_nearest", 0, r"k_nearest must be an integer >= 1 \(got 0\)"),
     ],
 )
 def test_bad_config_raises(field: str, value: object, match: str) -> None:

@@ -82,8 +82,8 @@ def test_bad_inputs_raise(source: np.ndarray, init: np.ndarray | None, match: st
     ("field", "value", "match"),
     [
         ("voxel_sizes_m", (), "voxel_sizes_m must be positive"),
-        ("min_fitness", 1.5, r"min_fitness must be in \[0, 1\]"),
-        ("check_distance_m", 0.0, "check_distance_m must be > 0"),
+        ("min_fitness", 1.5, r"min_fitness must be a number in \[0, 1\]"),
+        ("check_distance_m", 0.0, "check_distance_m must be a number > 0"),
     ],
 )
 def test_bad_config_raises(field: str, value: object, match: str) -> None:

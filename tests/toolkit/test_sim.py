@@ -110,7 +110,9 @@ class TestConfig:
             sim_config("huge")
 
     def test_bad_values_name_the_field(self) -> None:
-        with pytest.raises(ConfigError, match="change_rate=1.5"):
+        with pytest.raises(
+            ConfigError, match=r"SimConfig.change_rate must be in \[0, 1\] \(got 1.5\)"
+        ):
             SimConfig(change_rate=1.5)
         with pytest.raises(ConfigError, match="traversal_gap_s"):
             SimConfig(traversal_gap_s=100.0)
