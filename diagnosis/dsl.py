@@ -81,7 +81,9 @@ def unused_settings(config: DSLConfig) -> dict[str, str]:
     (``mapdiag detect`` refuses such a flag when it is given)."""
     unused: dict[str, str] = {}
     if config.strategy == "FULL":
-        unused["budget"] = unused["seed"] = "every strategy but FULL (which queries every candidate)"
+        unused["budget"] = unused["seed"] = (
+            "every strategy but FULL (which queries every candidate)"
+        )
     if config.evidence.kind != "failure":
         for name in ("evidence", "rank_fusion", "entropy_policy", "entropy_threshold"):
             unused[f"fusion.{name}"] = "evidence kind failure"
