@@ -117,10 +117,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         return _fail(name, "interrupted", "", 130)
     except Exception as exc:  # a bug, not a user error: still one line; -v shows the traceback
+        if _interrupted(exc):  # Ctrl-C inside a library (open3d's import) surfaces as its error
+            return _fail(name, "interrupted", "", 130)
         if flags.verbose:
             raise
         text = f"{type(exc).__name__}: {exc} (a bug: rerun with -v and report the traceback)"
         return _fail(name, "internal error", text, 1)
+
+
+def _interrupted(exc: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is among the causes of ``exc``."""
+    seen: BaseException | None = exc
+    while seen is not None:
+        if isinstance(seen, KeyboardInterrupt):
+            return True
+        seen = seen.__cause__ or seen.__context__
+    return False
 
 
 def _fail(name: str, kind: str, text: str, status: int) -> int:

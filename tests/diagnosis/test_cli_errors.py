@@ -207,3 +207,21 @@ def test_an_unexpected_exception_is_one_line_and_v_shows_the_traceback(
     )
     with pytest.raises(RuntimeError, match="first line"):
         main(["-v", "info", "anywhere"])
+
+
+def test_ctrl_c_inside_a_library_reads_as_interrupted(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Regression: Ctrl-C during `simulate` (inside open3d's import) printed "internal error:
+    ImportError: initialization failed (a bug ...)"."""
+    import diagnosis.cli.info as info
+
+    def run(args: object) -> int:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise ImportError("initialization failed") from None
+
+    monkeypatch.setattr(info, "run", run)
+    assert main(["info", "."]) == 130
+    assert capsys.readouterr().err.strip() == "mapdiag info: interrupted"
