@@ -77,7 +77,7 @@ class GroundTruthConfig:
     cr_percent: float = param(
         30.0,
         "a region is changed when changed / occupied cells exceeds this % (seed 001 CR; "
-        "read by the scorers: toolkit.metrics.region_level)",
+        "used when scoring at region level)",
         "[0, 100]",
     )
     tolerance_cells: int = param(
