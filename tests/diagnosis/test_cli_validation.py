@@ -93,7 +93,7 @@ def test_train_classifier_values_are_refused_by_flag(
         (["--wfm-fusion-entropy-threshold", "nan"], "--wfm-fusion-entropy-threshold must be"),
         (["--live-every", "0"], "--live-every must be an integer >= 1"),
         (["--dsl-budget", "0"], "--dsl-budget must be a number in (0, 1] (got 0.0)"),
-        (["--budget", "1.5"], "--budget must be a number in (0, 1] (got 1.5)"),
+        (["--budget", "1.5"], "argument --budget: must be a finite number in (0, 1] (got 1.5)"),
         (["--strategy", "BEST"], "--strategy must be one of FULL, RANDOM, RANK>1, RANK>AVG"),
     ],
 )
