@@ -4,7 +4,7 @@ Reuses a work folder (default ``runs/bench-change-detection/s<seed>``): the worl
 stacks, the trained localizers (the demo's settings), the truths and every localizer answer,
 so a rerun only scores. Prints, per (pair, localizer, variant), cell mAP per change side and
 region AP, each over random and over the best no-localizer baseline with its paired-bootstrap
-95% interval over images (:mod:`diagnosis.protocol`), and writes them to ``results.json``.
+95% interval over images (:mod:`diagnosis.score.protocol`), and writes them to ``results.json``.
 
     python benchmarks/bench_change_detection.py --seed 1            # tune here only
     python benchmarks/bench_change_detection.py --seed 2            # never looked at before
@@ -20,28 +20,28 @@ from typing import Any
 import numpy as np
 import torch
 
-from diagnosis.baselines import baseline_maps
-from diagnosis.classifier import ClassifierConfig, ClassifierLocalizer, build_model
+from diagnosis.change.detect import LiveConfig, live_indices
+from diagnosis.change.dsl import STRATEGIES, DSLConfig, run_dsl
+from diagnosis.change.fusion import FusionConfig, region_means
+from diagnosis.change.wfm import WFMConfig, wfm_windows
 from diagnosis.demo import DemoConfig, keyed, multimap_record
-from diagnosis.detect import LiveConfig, live_indices
-from diagnosis.dsl import STRATEGIES, DSLConfig, run_dsl
-from diagnosis.engine import QueryResults
-from diagnosis.evidence import EvidenceConfig, EvidenceInputs, ask, gather_evidence
-from diagnosis.fusion import FusionConfig, region_means
-from diagnosis.maps import classifier_for_session, index_for_session, load_localizer
-from diagnosis.protocol import ProtocolConfig, baselines_for, render_protocol, score_maps
-from diagnosis.scoring import point_scores, truths_for
-from diagnosis.train_classifier import train_classifier
-from diagnosis.twin import stack_twins, twin_difference
-from diagnosis.wfm import WFMConfig, wfm_windows
+from diagnosis.evidence.baselines import baseline_maps
+from diagnosis.evidence.engine import QueryResults
+from diagnosis.evidence.registry import EvidenceConfig, EvidenceInputs, ask, gather_evidence
+from diagnosis.evidence.twin import stack_twins, twin_difference
+from diagnosis.localizer.classifier import ClassifierConfig, ClassifierLocalizer, build_model
+from diagnosis.localizer.maps import classifier_for_session, index_for_session, load_localizer
+from diagnosis.localizer.train_classifier import train_classifier
+from diagnosis.score.protocol import ProtocolConfig, baselines_for, render_protocol, score_maps
+from diagnosis.score.scoring import point_scores, truths_for
 from retrieval.train import descriptor_config, train_descriptor
-from toolkit.bootstrap import format_interval
-from toolkit.config import replace, to_dict
-from toolkit.io import read_json, write_json
-from toolkit.masks import check_mode, roi_layout
-from toolkit.preprocess import preprocess
+from toolkit.core.config import replace, to_dict
+from toolkit.core.io import read_json, write_json
+from toolkit.image.masks import check_mode, roi_layout
+from toolkit.image.preprocess import preprocess
+from toolkit.learn.training import TrainConfig
+from toolkit.score.bootstrap import format_interval
 from toolkit.sim import simulate
-from toolkit.training import TrainConfig
 
 log = logging.getLogger("bench_change_detection")
 

@@ -37,8 +37,8 @@ from retrieval.train import (
     pair_augmentation,
 )
 from tests.synthetic import place_pattern_stack
-from toolkit import augment
-from toolkit.training import Dist, epoch_generator, set_seed
+from toolkit.learn import augment
+from toolkit.learn.training import Dist, epoch_generator, set_seed
 
 
 def extraction(stack, repeats: int) -> float:  # type: ignore[no-untyped-def]

@@ -19,14 +19,14 @@ import time
 import numpy as np
 import torch
 
-from diagnosis.classifier import ClassifierConfig, ClassifierLocalizer, build_model
-from diagnosis.engine import run_queries
+from diagnosis.evidence.engine import run_queries
+from diagnosis.localizer.classifier import ClassifierConfig, ClassifierLocalizer, build_model
 from retrieval.descriptor import DescriptorConfig, build_descriptor
 from retrieval.index import IndexConfig, build_index
 from retrieval.localizer import RetrievalLocalizer
-from toolkit.geometry import planar_pose
-from toolkit.masks import evidence_masks, random_windows, window_masks
-from toolkit.places import PlaceConfig, PlaceTable
+from toolkit.core.geometry import planar_pose
+from toolkit.image.masks import evidence_masks, random_windows, window_masks
+from toolkit.image.places import PlaceConfig, PlaceTable
 
 SIZE, PLACES = 128, 30
 

@@ -28,7 +28,7 @@ from toolkit.datasets import open_session
 from toolkit.datasets.kitti import read_bin
 from toolkit.datasets.nclt import read_velodyne_sync, write_groundtruth, write_velodyne_sync
 from toolkit.datasets.pcd import read_cloud
-from toolkit.scan import Session
+from toolkit.datasets.scan import Session
 
 SHARED = Path(
     os.environ.get("MAPDIAG_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from toolkit.image.stacks import level_points
 from toolkit.sim import SEASONS, World, sim_config
 from toolkit.sim.lidar import single_thread_blas
 from toolkit.sim.realism import (
@@ -34,7 +35,6 @@ from toolkit.sim.realism import (
     render_table,
     session_clouds,
 )
-from toolkit.stacks import level_points
 
 #: Velodyne VLP-32C laser elevations [deg] (VLP-32C user manual), Argoverse 1's sensor.
 VLP32C_DEG = (-25.0, -15.639, -11.31, -8.843, -7.254, -6.148, -5.333, -4.667, -4.0, -3.667,

@@ -1,7 +1,7 @@
 """Representations: MNTH BEV and Scan Context vs a per-point Python loop and vs one pass.
 
-For each scan, side by side in one run: ``toolkit.bev.mnth_image`` (``cpu`` and ``wide``
-presets) and ``toolkit.scancontext.scan_context`` (C++ defaults), each against
+For each scan, side by side in one run: ``toolkit.image.bev.mnth_image`` (``cpu`` and ``wide``
+presets) and ``toolkit.image.scancontext.scan_context`` (C++ defaults), each against
 
 * two per-point Python loops in the style of the public Scan Context Python code (PyICP-SLAM's
   ``ptcloud2sc``): one follows the definition exactly (numpy float32 scalars where it rounds to
@@ -44,8 +44,8 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.bev import BEVConfig, mnth_image, preset
-from toolkit.scancontext import ScanContextConfig, scan_context
+from toolkit.image.bev import BEVConfig, mnth_image, preset
+from toolkit.image.scancontext import ScanContextConfig, scan_context
 
 SHARED = Path(
     os.environ.get("MAPDIAG_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")

@@ -4,7 +4,7 @@ a figure, on a synthetic world (default: the tiny one, simulated into ``runs/ben
 The classifier is trained on the map season; the live images of one season pair are diagnosed
 with 24 RoIs each, every strategy spending each budget; cell mAP against the exact truth.
 Queries are counted as a live run would make them (answers are replayed, see
-``diagnosis.dsl.run_dsl``).
+``diagnosis.change.dsl.run_dsl``).
 
     python benchmarks/bench_strategies.py [--world runs/bench-world] [--size tiny] [--seed 1]
 """
@@ -14,15 +14,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from diagnosis.classifier import ClassifierConfig, ClassifierLocalizer
-from diagnosis.detect import LiveConfig, live_indices
-from diagnosis.experiments import PairResult, plot_strategy_curves, strategy_curve
-from diagnosis.scoring import truths_for
-from diagnosis.train_classifier import train_classifier
-from toolkit.config import replace
-from toolkit.preprocess import preprocess
+from diagnosis.change.detect import LiveConfig, live_indices
+from diagnosis.localizer.classifier import ClassifierConfig, ClassifierLocalizer
+from diagnosis.localizer.train_classifier import train_classifier
+from diagnosis.score.experiments import PairResult, plot_strategy_curves, strategy_curve
+from diagnosis.score.scoring import truths_for
+from toolkit.core.config import replace
+from toolkit.image.preprocess import preprocess
+from toolkit.learn.training import TrainConfig
 from toolkit.sim import simulate
-from toolkit.training import TrainConfig
 
 
 def main() -> None:

@@ -26,17 +26,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from diagnosis.classifier import ClassifierConfig, ClassifierLocalizer
-from diagnosis.train_classifier import train_classifier
+from diagnosis.localizer.classifier import ClassifierConfig, ClassifierLocalizer
+from diagnosis.localizer.train_classifier import train_classifier
 from diagnosis.update.classifier import ClassifierUpdateConfig, ClassifierUpdater
 from diagnosis.update.evaluate import localized
 from diagnosis.update.halves import split_halves
 from diagnosis.update.place_evidence import place_evidence
 from diagnosis.update.selection import SelectConfig, select_images
-from toolkit.config import replace
-from toolkit.preprocess import preprocess
+from toolkit.core.config import replace
+from toolkit.image.preprocess import preprocess
+from toolkit.learn.training import TrainConfig
 from toolkit.sim import sim_config, simulate
-from toolkit.training import TrainConfig
 
 
 def timed(step):  # type: ignore[no-untyped-def]

@@ -26,11 +26,17 @@ from typing import Any, Literal, TypeVar
 import numpy as np
 import torch
 
-from diagnosis.classifier import ClassifierConfig
-from diagnosis.compare import comparison_table
-from diagnosis.detect import DetectConfig, LiveConfig
-from diagnosis.dsl import DSLConfig
-from diagnosis.experiments import (
+from diagnosis.change.compare import comparison_table
+from diagnosis.change.detect import DetectConfig, LiveConfig
+from diagnosis.change.dsl import DSLConfig
+from diagnosis.change.fusion import FusionConfig
+from diagnosis.change.multimap import diagnose_maps
+from diagnosis.change.wfm import WFMConfig, wfm_preset
+from diagnosis.localizer.classifier import ClassifierConfig
+from diagnosis.localizer.localization import LocalizeConfig, evaluate_localization
+from diagnosis.localizer.maps import classifier_for_session, index_for_session
+from diagnosis.localizer.train_classifier import train_classifier
+from diagnosis.score.experiments import (
     PairResult,
     diagnose_pair,
     ms_sweep,
@@ -40,20 +46,14 @@ from diagnosis.experiments import (
     strategy_curve,
     th_sweep,
 )
-from diagnosis.fusion import FusionConfig
-from diagnosis.localization import LocalizeConfig, evaluate_localization
-from diagnosis.maps import classifier_for_session, index_for_session
-from diagnosis.multimap import diagnose_maps
-from diagnosis.train_classifier import train_classifier
-from diagnosis.wfm import WFMConfig, wfm_preset
 from retrieval.train import descriptor_config, train_descriptor
-from toolkit.config import check_fields, from_dict, param, replace, to_dict
-from toolkit.errors import ConfigError, DatasetError
-from toolkit.io import read_json, write_json
-from toolkit.metrics import agreement
-from toolkit.preprocess import PreprocessResult, preprocess
-from toolkit.runfolder import file_digest, open_run
-from toolkit.training import TrainConfig
+from toolkit.core.config import check_fields, from_dict, param, replace, to_dict
+from toolkit.core.errors import ConfigError, DatasetError
+from toolkit.core.io import read_json, write_json
+from toolkit.core.runfolder import file_digest, open_run
+from toolkit.image.preprocess import PreprocessResult, preprocess
+from toolkit.learn.training import TrainConfig
+from toolkit.score.metrics import agreement
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -198,7 +198,7 @@ def run_demo(
 ) -> DemoResult:
     """The demo pipeline into ``out`` (see the module docstring).
 
-    ``out`` is a run folder (:mod:`toolkit.runfolder`) keyed by the configuration: a rerun of
+    ``out`` is a run folder (:mod:`toolkit.core.runfolder`) keyed by the configuration: a rerun of
     the same one resumes (each stage skips what is up to date), another one is refused unless
     ``overwrite`` (which empties ``out``). The manifest is committed after the report, so a
     demo that was interrupted reads as incomplete.
@@ -339,7 +339,7 @@ def _run_demo(out: Path, config: DemoConfig, progress: bool) -> DemoResult:
         "seconds": stages.seconds,
     }
     write_json(out / "metrics.json", metrics)
-    from diagnosis.demo_report import write_demo_report
+    from diagnosis.report.demo_report import write_demo_report
 
     report = stages.run(
         "report",
@@ -353,7 +353,7 @@ def _run_demo(out: Path, config: DemoConfig, progress: bool) -> DemoResult:
 def _realism(data: Path, out: Path, config: DemoConfig) -> list[dict[str, Any]]:
     """The world's realism rows beside the real scans of shared/data (when present), and the
     figure of a real 32-beam BEV image beside simulated ones (``figures/realism.png``)."""
-    from toolkit.plotting import plot_image_grid
+    from toolkit.render.plotting import plot_image_grid
     from toolkit.sim.realism import default_real_data, realism_rows
 
     rows, images = realism_rows(data, config.realism_every, default_real_data())
@@ -507,7 +507,7 @@ def _map_localizers(
     config: DemoConfig,
     progress: bool,
 ) -> dict[str, Any]:
-    from diagnosis.maps import load_localizer
+    from diagnosis.localizer.maps import load_localizer
 
     clf_path = classifier_for_session(
         stacks, classifier, map_session, classifier.parent / f"finetuned-{map_session}",
@@ -570,7 +570,7 @@ def multimap_record(
     record = result.to_dict()
     data, _ = stacks.source
     if (data / "sim").exists():
-        from diagnosis.multimap import change_amounts, score_against_truth
+        from diagnosis.change.multimap import change_amounts, score_against_truth
         from toolkit.sim import load_truth
 
         amounts = change_amounts(

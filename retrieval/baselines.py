@@ -30,12 +30,12 @@ import torch.nn.functional as F
 from retrieval.index import DescriptorIndex, IndexConfig, build_index
 from retrieval.index_map import embed_stack_images
 from retrieval.localizer import Embed, RetrievalLocalizer
-from toolkit.config import param
-from toolkit.errors import DatasetError
-from toolkit.places import PlaceTable
-from toolkit.scan import Session
-from toolkit.scancontext import ScanContextConfig, distance_batch, ring_key, scan_context
-from toolkit.stacks import ImageStack, level_points
+from toolkit.core.config import param
+from toolkit.core.errors import DatasetError
+from toolkit.datasets.scan import Session
+from toolkit.image.places import PlaceTable
+from toolkit.image.scancontext import ScanContextConfig, distance_batch, ring_key, scan_context
+from toolkit.image.stacks import ImageStack, level_points
 
 log = logging.getLogger(__name__)
 

@@ -35,9 +35,9 @@ import torch.nn.functional as F
 import torchvision
 from torch import nn
 
-from toolkit.checkpoint import CheckpointError, load_weights_file
-from toolkit.config import check_fields, param
-from toolkit.errors import ConfigError
+from toolkit.core.config import check_fields, param
+from toolkit.core.errors import ConfigError
+from toolkit.learn.checkpoint import CheckpointError, load_weights_file
 
 log = logging.getLogger(__name__)
 
@@ -280,7 +280,7 @@ class Descriptor(nn.Module):
     def feature_maps(self, images: torch.Tensor) -> list[torch.Tensor]:
         """The backbone's feature maps, finest first: its stem (when it has one, stride 2)
         and the taps (strides 4, 8, 16): what change evidence compares between a live image
-        and the map's image of the same place (``diagnosis.evidence``)."""
+        and the map's image of the same place (``diagnosis.evidence.registry``)."""
         return self.backbone.finer_features(images) + list(self.backbone(images)[1])
 
 

@@ -11,11 +11,11 @@ import numpy as np
 import torch
 
 from retrieval.descriptor import Descriptor, DescriptorConfig, build_descriptor
-from toolkit.checkpoint import CheckpointError, load_checkpoint
-from toolkit.config import from_dict
-from toolkit.errors import ConfigError
-from toolkit.stacks import ImageStack
-from toolkit.training import check_trained, resolve_device
+from toolkit.core.config import from_dict
+from toolkit.core.errors import ConfigError
+from toolkit.image.stacks import ImageStack
+from toolkit.learn.checkpoint import CheckpointError, load_checkpoint
+from toolkit.learn.training import check_trained, resolve_device
 
 DESCRIPTOR_KIND = "descriptor"
 

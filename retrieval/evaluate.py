@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from toolkit.io import atomic_path
+from toolkit.core.io import atomic_path
 
 DEFAULT_RADII_M = (2.0, 5.0, 10.0, 25.0)
 

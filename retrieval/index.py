@@ -22,7 +22,7 @@ On disk (one folder, written by :meth:`DescriptorIndex.save`)::
     header.json      version, the index config, kind/metric actually used, dim, count, session
                      names, and whatever the builder recorded about the descriptor (checkpoint
                      path, its config, input shape, temperature)
-    manifest.json    written last (a run folder, :mod:`toolkit.runfolder`): the key and every
+    manifest.json    written last (a run folder, :mod:`toolkit.core.runfolder`): the key and every
                      file's size and digest; an index without a complete one is refused
 """
 
@@ -38,10 +38,10 @@ from typing import Any, Literal
 
 import numpy as np
 
-from toolkit.config import check_fields, from_dict, param, to_dict
-from toolkit.errors import ConfigError, DatasetError
-from toolkit.io import atomic_path, read_json, read_npy, write_json, write_npy
-from toolkit.runfolder import Overwrite, open_run, read_manifest
+from toolkit.core.config import check_fields, from_dict, param, to_dict
+from toolkit.core.errors import ConfigError, DatasetError
+from toolkit.core.io import atomic_path, read_json, read_npy, write_json, write_npy
+from toolkit.core.runfolder import Overwrite, open_run, read_manifest
 
 log = logging.getLogger(__name__)
 

@@ -5,7 +5,7 @@ notebooks; :func:`build_map_index` is the same with any ``embed`` (a stub in tes
 BEV baseline). Steps: the descriptor's own split of the map stack -> the database sampled
 along each traversal -> embed + index -> the temperature calibrated on the validation images
 (see :mod:`retrieval.localizer`) -> the index folder, whose header records all of it,
-including what its query images must match (:mod:`toolkit.inputs`). The folder is a run
+including what its query images must match (:mod:`toolkit.learn.inputs`). The folder is a run
 folder keyed by the descriptor's content, the map stack's content, the place list and every
 setting: an index of the same key is reused, another one is refused unless ``overwrite``.
 """
@@ -29,13 +29,13 @@ from retrieval.localizer import (
     mean_entropy,
     pdv_from_neighbours,
 )
-from toolkit.config import check_fields, param, replace, to_dict
-from toolkit.errors import ConfigError, DatasetError
-from toolkit.inputs import places_record, stack_inputs
-from toolkit.places import PlaceTable
-from toolkit.runfolder import Overwrite, file_digest, open_run
-from toolkit.splits import SplitConfig, map_splits
-from toolkit.stacks import ImageStack
+from toolkit.core.config import check_fields, param, replace, to_dict
+from toolkit.core.errors import ConfigError, DatasetError
+from toolkit.core.runfolder import Overwrite, file_digest, open_run
+from toolkit.image.places import PlaceTable
+from toolkit.image.stacks import ImageStack
+from toolkit.learn.inputs import places_record, stack_inputs
+from toolkit.learn.splits import SplitConfig, map_splits
 
 log = logging.getLogger(__name__)
 
@@ -269,10 +269,10 @@ def index_map(
     unless ``overwrite``.
     """
     from retrieval.embed import as_device, load_descriptor
-    from toolkit.checkpoint import read_header
-    from toolkit.config import from_dict
-    from toolkit.inputs import check_inputs, header_inputs
-    from toolkit.preprocess import open_stacks
+    from toolkit.core.config import from_dict
+    from toolkit.image.preprocess import open_stacks
+    from toolkit.learn.checkpoint import read_header
+    from toolkit.learn.inputs import check_inputs, header_inputs
 
     step = step or MapIndexConfig()
     spacing_m = step.spacing_m

@@ -37,10 +37,10 @@ import numpy as np
 import torch
 
 from retrieval.index import INDEX_KIND, DescriptorIndex
-from toolkit.errors import ConfigError, DatasetError
-from toolkit.inputs import check_inputs, places_record
-from toolkit.places import PlaceTable
-from toolkit.runfolder import content_id, file_digest
+from toolkit.core.errors import ConfigError, DatasetError
+from toolkit.core.runfolder import content_id, file_digest
+from toolkit.image.places import PlaceTable
+from toolkit.learn.inputs import check_inputs, places_record
 
 log = logging.getLogger(__name__)
 
@@ -161,7 +161,7 @@ class RetrievalLocalizer:
         temperature: ``tau`` (metric units; see :func:`calibrate_temperature`).
         margin: absent places score ``d_K + margin * tau``.
         batch_size: images per ``embed`` call.
-        inputs: what its images must match (:mod:`toolkit.inputs`; default: what the
+        inputs: what its images must match (:mod:`toolkit.learn.inputs`; default: what the
             index recorded, else the shape and the place grid).
         source: what identifies it (default: nothing that survives the process).
         features: images -> the descriptor's feature maps, finest first (its stem and taps),

@@ -40,7 +40,7 @@ from typing import Literal
 import torch
 import torch.nn.functional as F
 
-from toolkit.config import check_fields, param
+from toolkit.core.config import check_fields, param
 
 LOSS_SETS: tuple[str, ...] = ("self", "self+desc", "full")
 

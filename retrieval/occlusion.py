@@ -21,8 +21,8 @@ import torch.nn.functional as F
 
 from retrieval.descriptor import Descriptor
 from retrieval.embed import as_device
-from toolkit.config import param
-from toolkit.masks import window_masks
+from toolkit.core.config import param
+from toolkit.image.masks import window_masks
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from toolkit.config import check_fields, param
+from toolkit.core.config import check_fields, param
 
 
 @dataclass(frozen=True)

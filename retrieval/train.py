@@ -5,7 +5,7 @@ notebooks call. Per step (:meth:`DescriptorTraining.step`):
 
 1. gather this rank's share of a global batch of training images and their candidate matches
    (:mod:`retrieval.pairs`; one random candidate per image and epoch) from the stack;
-2. mask-augment both members (:mod:`toolkit.augment`, drawn for the global batch and sliced),
+2. mask-augment both members (:mod:`toolkit.learn.augment`, drawn for the global batch and sliced),
    so masked queries of unchanged regions still retrieve;
 3. ``G`` embeds both (one Siamese forward);
 4. ``D`` step (``losses = full``): ``D`` learns to tell the originals' taps from the
@@ -50,16 +50,16 @@ from retrieval.losses import (
     total_generator_loss,
 )
 from retrieval.pairs import PairConfig, Pairs, database_indices, mine_pairs
-from toolkit import augment
-from toolkit.augment import AugmentConfig, AugmentParams
-from toolkit.config import check_fields, from_dict, param, to_dict
-from toolkit.errors import ConfigError, DatasetError
-from toolkit.inputs import stack_inputs
-from toolkit.preprocess import PreprocessResult, open_stacks
-from toolkit.runfolder import Overwrite
-from toolkit.splits import SplitConfig, Splits, map_splits
-from toolkit.stacks import ImageStack
-from toolkit.training import (
+from toolkit.core.config import check_fields, from_dict, param, to_dict
+from toolkit.core.errors import ConfigError, DatasetError
+from toolkit.core.runfolder import Overwrite
+from toolkit.image.preprocess import PreprocessResult, open_stacks
+from toolkit.image.stacks import ImageStack
+from toolkit.learn import augment
+from toolkit.learn.augment import AugmentConfig, AugmentParams
+from toolkit.learn.inputs import stack_inputs
+from toolkit.learn.splits import SplitConfig, Splits, map_splits
+from toolkit.learn.training import (
     Dist,
     FitResult,
     RunningMean,
@@ -289,7 +289,7 @@ def make_optimizer(module: nn.Module, config: DescriptorTrainConfig) -> torch.op
 
 
 class DescriptorTraining:
-    """One training run of ``G`` and ``D`` (see :class:`toolkit.training.Trainable`)."""
+    """One training run of ``G`` and ``D`` (see :class:`toolkit.learn.training.Trainable`)."""
 
     #: Step decay does not depend on the total epochs: a finished run resumed with more
     #: epochs ends where a fresh run of those epochs ends.
@@ -493,7 +493,7 @@ class DescriptorTraining:
 
 @dataclass
 class DescriptorFit(FitResult):
-    """:class:`toolkit.training.FitResult` plus the pair-mining counts."""
+    """:class:`toolkit.learn.training.FitResult` plus the pair-mining counts."""
 
     pairs: dict[str, float] = field(default_factory=dict)
 
@@ -544,7 +544,7 @@ def train_descriptor(
         config: every knob (default :class:`DescriptorTrainConfig`).
         resume: continue after the last completed epoch in ``run_dir``.
         overwrite: replace a run in ``run_dir`` (without it or ``resume``, a folder holding
-            a run is refused; see :func:`toolkit.training.fit`).
+            a run is refused; see :func:`toolkit.learn.training.fit`).
         dist: the process group (default: joined from the ``torchrun`` environment).
     Returns:
         The fit result (``best_path`` loads with :func:`retrieval.embed.load_descriptor`).

@@ -42,7 +42,7 @@ def _simulate_tiny(root: Path, config: object = None) -> None:
     """The tiny world of seed 0 under ``root`` (skipped when complete); a world of an older
     simulator or configuration left there by an earlier test run is replaced (the folder
     belongs to the test run)."""
-    from toolkit.errors import ConfigError
+    from toolkit.core.errors import ConfigError
     from toolkit.sim import SimConfig, simulate
 
     cfg = config if isinstance(config, SimConfig) else None
@@ -61,7 +61,7 @@ def tiny_world(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """
     from filelock import FileLock
 
-    from toolkit.preprocess import preprocess
+    from toolkit.image.preprocess import preprocess
 
     shared = tmp_path_factory.getbasetemp().parent
     root = shared / "tiny-world"
@@ -80,7 +80,7 @@ def tiny_world_twice(
     preset already drives them twice."""
     from filelock import FileLock
 
-    from toolkit.preprocess import preprocess
+    from toolkit.image.preprocess import preprocess
     from toolkit.sim.config import sim_config
 
     if sim_config("tiny").query_traversals >= 2:

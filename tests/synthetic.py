@@ -8,13 +8,13 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.bev import BEVConfig
-from toolkit.config import to_dict
-from toolkit.geometry import planar_pose
-from toolkit.io import write_json, write_npy
-from toolkit.places import PlaceTable
-from toolkit.runfolder import open_run
-from toolkit.stacks import STACK_KIND, STACK_VERSION, ImageStack, stack_key, write_table
+from toolkit.core.config import to_dict
+from toolkit.core.geometry import planar_pose
+from toolkit.core.io import write_json, write_npy
+from toolkit.core.runfolder import open_run
+from toolkit.image.bev import BEVConfig
+from toolkit.image.places import PlaceTable
+from toolkit.image.stacks import STACK_KIND, STACK_VERSION, ImageStack, stack_key, write_table
 
 
 def write_stack(
@@ -56,10 +56,10 @@ def preprocess_folder(
     out: Path, stacks: dict[str, ImageStack], places: PlaceTable, map_session: str
 ) -> Path:
     """Commit ``out`` (holding ``stacks``) as a `mapdiag preprocess` output, readable with
-    :func:`toolkit.preprocess.open_stacks`."""
+    :func:`toolkit.image.preprocess.open_stacks`."""
     import shutil
 
-    from toolkit.preprocess import PREPROCESS_KIND, commit_stacks
+    from toolkit.image.preprocess import PREPROCESS_KIND, commit_stacks
 
     # The stacks were written first; a run folder only takes what its writer puts there, so
     # they move in once it is open (as `preprocess` writes them inside its open run).
@@ -129,8 +129,8 @@ def synthetic_stacks(
     seed: int = 0,
 ) -> Path:
     """A preprocess-style folder: a map session (several traversals), a query session, the
-    place table and config.json, readable with :func:`toolkit.preprocess.open_stacks`."""
-    from toolkit.places import PlaceConfig
+    place table and config.json, readable with :func:`toolkit.image.preprocess.open_stacks`."""
+    from toolkit.image.places import PlaceConfig
 
     map_stack = place_pattern_stack(
         out / "map",

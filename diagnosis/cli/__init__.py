@@ -3,7 +3,7 @@
 Each command lives in its own module exposing ``add_arguments(parser)`` and ``run(args) -> int``;
 a command body parses, calls the library function that notebooks call too, and renders the
 result. Only the chosen command's module is imported, so ``mapdiag --help`` stays fast.
-A user error (a bad flag, :class:`toolkit.errors.MapdiagError`, a file the system refuses) is
+A user error (a bad flag, :class:`toolkit.core.errors.MapdiagError`, a file the system refuses) is
 one line on stderr and exit status 2, without a traceback.
 """
 
@@ -79,7 +79,7 @@ def _configure_logging(verbose: bool, quiet: bool) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from toolkit.errors import MapdiagError
+    from toolkit.core.errors import MapdiagError
 
     argv = list(sys.argv[1:] if argv is None else argv)
     top = _parser()

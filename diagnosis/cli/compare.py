@@ -33,8 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from diagnosis.change.compare import compare_localizers
     from diagnosis.cli.detect import config_from_args
-    from diagnosis.compare import compare_localizers
 
     result = compare_localizers(
         args.stacks,

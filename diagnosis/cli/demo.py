@@ -8,7 +8,7 @@ from pathlib import Path
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from diagnosis.demo import DemoConfig
-    from toolkit.config import add_arguments as add_config
+    from toolkit.core.config import add_arguments as add_config
 
     parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder")
     parser.add_argument(
@@ -25,8 +25,8 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     from diagnosis.demo import DemoConfig, demo_config, run_demo
-    from diagnosis.demo_report import summary_text
-    from toolkit.config import from_args
+    from diagnosis.report.demo_report import summary_text
+    from toolkit.core.config import from_args
 
     t0 = time.perf_counter()
     config = from_args(DemoConfig, args, base=demo_config("quick" if args.quick else "full"))

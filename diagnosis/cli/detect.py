@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from diagnosis.detect import DetectConfig
+    from diagnosis.change.detect import DetectConfig
 
 #: The short spellings of ``--dsl-*`` flags: hand-written flag -> the generated one's dest.
 ALIASES = {"--strategy": "dsl_strategy", "--budget": "dsl_budget"}
@@ -31,9 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def add_method_arguments(parser: argparse.ArgumentParser) -> None:
     """``--preset``, ``--strategy`` / ``--budget`` and every ``DetectConfig`` flag."""
-    from diagnosis.detect import DetectConfig
-    from toolkit.config import add_arguments as add_config
-    from toolkit.config import number_in
+    from diagnosis.change.detect import DetectConfig
+    from toolkit.core.config import add_arguments as add_config
+    from toolkit.core.config import number_in
 
     add_preset_argument(parser)
     parser.add_argument(
@@ -50,7 +50,7 @@ def add_method_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_preset_argument(parser: argparse.ArgumentParser) -> None:
-    from diagnosis.wfm import WFM_PRESETS
+    from diagnosis.change.wfm import WFM_PRESETS
 
     parser.add_argument(
         "--preset", choices=sorted(WFM_PRESETS), default=None,
@@ -63,8 +63,8 @@ def add_preset_argument(parser: argparse.ArgumentParser) -> None:
 def _resolve_aliases(args: argparse.Namespace) -> dict[str, str]:
     """``--strategy``/``--budget`` into ``--dsl-strategy``/``--dsl-budget``; both spellings
     with different values are refused. Returns generated flag -> the alias the user typed."""
-    from diagnosis.dsl import strategy_name
-    from toolkit.errors import ConfigError
+    from diagnosis.change.dsl import strategy_name
+    from toolkit.core.errors import ConfigError
 
     typed = {}
     for flag, dest in ALIASES.items():
@@ -87,10 +87,10 @@ def _resolve_aliases(args: argparse.Namespace) -> dict[str, str]:
 def config_from_args(args: argparse.Namespace) -> DetectConfig:
     """The detection settings: the ``--preset``'s WFM, then every flag the user gave; a flag
     the chosen method or evidence kind does not read is refused (it would change nothing)."""
-    from diagnosis import dsl, wfm
-    from diagnosis.detect import DetectConfig
-    from toolkit.config import FieldError, from_args, given, replace
-    from toolkit.errors import ConfigError
+    from diagnosis.change import dsl, wfm
+    from diagnosis.change.detect import DetectConfig
+    from toolkit.core.config import FieldError, from_args, given, replace
+    from toolkit.core.errors import ConfigError
 
     typed = _resolve_aliases(args)
     flags = {path: typed.get(flag, flag) for path, flag in given(DetectConfig, args).items()}
@@ -122,11 +122,11 @@ def config_from_args(args: argparse.Namespace) -> DetectConfig:
 
 
 def run(args: argparse.Namespace) -> int:
-    from diagnosis.detect import detect
-    from diagnosis.maps import load_localizer
-    from toolkit.errors import ConfigError
-    from toolkit.preprocess import open_stacks
-    from toolkit.training import init_distributed, resolve_device
+    from diagnosis.change.detect import detect
+    from diagnosis.localizer.maps import load_localizer
+    from toolkit.core.errors import ConfigError
+    from toolkit.image.preprocess import open_stacks
+    from toolkit.learn.training import init_distributed, resolve_device
 
     config = config_from_args(args)
     stacks = open_stacks(args.stacks)

@@ -10,7 +10,7 @@ from pathlib import Path
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from retrieval.index import IndexConfig
     from retrieval.index_map import MapIndexConfig
-    from toolkit.config import add_arguments as add_config
+    from toolkit.core.config import add_arguments as add_config
 
     parser.add_argument("stacks", type=Path, help="a `mapdiag preprocess` output folder")
     parser.add_argument(
@@ -29,7 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from retrieval.index import IndexConfig
     from retrieval.index_map import MapIndexConfig, index_map
-    from toolkit.config import from_args
+    from toolkit.core.config import from_args
 
     made = index_map(
         args.stacks,

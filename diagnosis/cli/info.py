@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from toolkit.config import number_in
+    from toolkit.core.config import number_in
     from toolkit.datasets import READERS
 
     parser.add_argument("data", type=Path, help="dataset root")
@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from toolkit.info import describe
+    from toolkit.datasets.info import describe
 
     report = describe(
         args.data,

@@ -7,8 +7,8 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from diagnosis.localization import LocalizeConfig
-    from toolkit.config import add_arguments as add_config
+    from diagnosis.localizer.localization import LocalizeConfig
+    from toolkit.core.config import add_arguments as add_config
 
     parser.add_argument("stacks", type=Path, help="output folder of `mapdiag preprocess`")
     parser.add_argument("--classifier", type=Path, help="classifier checkpoint (best.safetensors)")
@@ -21,10 +21,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from diagnosis.localization import LocalizeConfig, evaluate_localization
-    from toolkit.config import from_args
-    from toolkit.errors import ConfigError
-    from toolkit.io import write_json
+    from diagnosis.localizer.localization import LocalizeConfig, evaluate_localization
+    from toolkit.core.config import from_args
+    from toolkit.core.errors import ConfigError
+    from toolkit.core.io import write_json
 
     if args.classifier is None and (args.descriptor is None or args.index is None):
         raise ConfigError("give --classifier, or --descriptor with --index (or all three)")

@@ -9,9 +9,9 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from diagnosis.multimap import MultiMapConfig
-    from toolkit.config import add_arguments as add_config
-    from toolkit.config import number_in
+    from diagnosis.change.multimap import MultiMapConfig
+    from toolkit.core.config import add_arguments as add_config
+    from toolkit.core.config import number_in
 
     parser.add_argument("stacks", type=Path, help="output folder of `mapdiag preprocess`")
     parser.add_argument(
@@ -42,8 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from diagnosis.multimap import MultiMapConfig, multimap_run
-    from toolkit.config import from_args
+    from diagnosis.change.multimap import MultiMapConfig, multimap_run
+    from toolkit.core.config import from_args
 
     result = multimap_run(
         args.stacks,

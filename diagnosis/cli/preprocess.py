@@ -7,9 +7,9 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from toolkit.config import add_arguments as add_config
+    from toolkit.core.config import add_arguments as add_config
     from toolkit.datasets import READERS
-    from toolkit.preprocess import PreprocessConfig
+    from toolkit.image.preprocess import PreprocessConfig
 
     parser.add_argument("data", type=Path, help="dataset root (e.g. the output of simulate)")
     parser.add_argument("--out", type=Path, help="stack folder (default DATA/stacks/<preset>)")
@@ -25,9 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from toolkit.config import from_args
-    from toolkit.preprocess import PreprocessConfig, preprocess
-    from toolkit.scan import SkipReport
+    from toolkit.core.config import from_args
+    from toolkit.datasets.scan import SkipReport
+    from toolkit.image.preprocess import PreprocessConfig, preprocess
 
     config = from_args(PreprocessConfig, args)
     result = preprocess(

@@ -7,8 +7,8 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from diagnosis.scoring import ScoreConfig
-    from toolkit.config import add_arguments as add_config
+    from diagnosis.score.scoring import ScoreConfig
+    from toolkit.core.config import add_arguments as add_config
 
     parser.add_argument("detection", type=Path, help="folder written by `mapdiag detect`")
     parser.add_argument("--stacks", type=Path, required=True, help="the preprocess folder")
@@ -23,19 +23,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from diagnosis.detect import Detection
-    from diagnosis.scoring import (
+    from diagnosis.change.detect import Detection
+    from diagnosis.score.scoring import (
         ScoreConfig,
         nothing_to_score,
         render_scores,
         score_detection,
         truths_for,
     )
-    from toolkit.config import from_args
-    from toolkit.errors import ConfigError
-    from toolkit.io import write_json
-    from toolkit.preprocess import open_stacks
-    from toolkit.runfolder import record_entry
+    from toolkit.core.config import from_args
+    from toolkit.core.errors import ConfigError
+    from toolkit.core.io import write_json
+    from toolkit.core.runfolder import record_entry
+    from toolkit.image.preprocess import open_stacks
 
     config = from_args(ScoreConfig, args)
     detection = Detection.load(args.detection)

@@ -9,8 +9,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from toolkit.config import add_arguments as add_config_arguments
-from toolkit.config import from_args, number_in
+from toolkit.core.config import add_arguments as add_config_arguments
+from toolkit.core.config import from_args, number_in
 from toolkit.sim.config import SIM_PRESETS, SimConfig, sim_config
 
 

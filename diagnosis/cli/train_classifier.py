@@ -7,8 +7,8 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from diagnosis.classifier import ClassifierConfig
-    from toolkit.config import add_arguments as add_config
+    from diagnosis.localizer.classifier import ClassifierConfig
+    from toolkit.core.config import add_arguments as add_config
 
     parser.add_argument("stacks", type=Path, help="output folder of `mapdiag preprocess`")
     parser.add_argument("--out", type=Path, required=True, help="run folder (checkpoints, CSV)")
@@ -21,9 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from diagnosis.classifier import ClassifierConfig
-    from diagnosis.train_classifier import train_classifier
-    from toolkit.config import from_args
+    from diagnosis.localizer.classifier import ClassifierConfig
+    from diagnosis.localizer.train_classifier import train_classifier
+    from toolkit.core.config import from_args
 
     config = from_args(ClassifierConfig, args)
     result = train_classifier(

@@ -10,7 +10,7 @@ from pathlib import Path
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from retrieval.train import PRESETS, DescriptorTrainConfig
-    from toolkit.config import add_arguments as add_config
+    from toolkit.core.config import add_arguments as add_config
 
     parser.add_argument("stacks", type=Path, help="output folder of `mapdiag preprocess`")
     parser.add_argument("--out", type=Path, required=True, help="run folder (checkpoints, CSV)")
@@ -34,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from retrieval.train import DescriptorTrainConfig, descriptor_config, train_descriptor
-    from toolkit.config import from_args
+    from toolkit.core.config import from_args
 
     config = from_args(DescriptorTrainConfig, args, base=descriptor_config(args.preset))
     result = train_descriptor(

@@ -10,8 +10,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from diagnosis.update.classifier import ClassifierUpdateConfig
     from diagnosis.update.retrieval import IndexUpdateConfig
     from diagnosis.update.selection import SelectConfig
-    from toolkit.config import add_arguments as add_config
-    from toolkit.config import number_in
+    from toolkit.core.config import add_arguments as add_config
+    from toolkit.core.config import number_in
 
     parser.add_argument("stacks", type=Path, help="output folder of `mapdiag preprocess`")
     parser.add_argument("--map", required=True, help="the map session to update")
@@ -48,13 +48,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from diagnosis.classifier import ClassifierLocalizer
+    from diagnosis.localizer.classifier import ClassifierLocalizer
     from diagnosis.update.classifier import ClassifierUpdateConfig
     from diagnosis.update.pipeline import UpdateConfig, update_map
     from diagnosis.update.retrieval import IndexUpdateConfig
     from diagnosis.update.selection import SelectConfig
-    from toolkit.checkpoint import read_header
-    from toolkit.config import from_args, replace
+    from toolkit.core.config import from_args, replace
+    from toolkit.learn.checkpoint import read_header
 
     config = UpdateConfig(
         selection=from_args(SelectConfig, args),

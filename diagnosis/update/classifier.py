@@ -3,10 +3,10 @@
 The map's classifier is fine-tuned on a *replay* of its own map data (every
 ``replay_every``-th training image of its map session, so it keeps the places the new images
 do not cover) plus the selected new images, for a few epochs, with the checkpoints, resume
-and ``torchrun`` support of training (:func:`toolkit.training.fit`). Two ways:
+and ``torchrun`` support of training (:func:`toolkit.learn.training.fit`). Two ways:
 
 * ``trainable="all"``: the whole network, with mask augmentation and the batch-norm
-  recompute (:class:`diagnosis.train_classifier.ClassifierTraining`);
+  recompute (:class:`diagnosis.localizer.train_classifier.ClassifierTraining`);
 * ``trainable="head"``: the head only, on body features cached once per image
   (:mod:`diagnosis.update.head`): an update costs seconds, not epochs of convolutions.
 
@@ -25,18 +25,18 @@ from typing import Literal
 import numpy as np
 import torch
 
-from diagnosis.classifier import ClassifierConfig, ClassifierLocalizer
-from diagnosis.localizer import place_columns
-from diagnosis.maps import single_traversal_split
-from diagnosis.train_classifier import ClassifierData, ClassifierTraining
+from diagnosis.localizer.classifier import ClassifierConfig, ClassifierLocalizer
+from diagnosis.localizer.maps import single_traversal_split
+from diagnosis.localizer.protocol import place_columns
+from diagnosis.localizer.train_classifier import ClassifierData, ClassifierTraining
 from diagnosis.update.evaluate import localized
 from diagnosis.update.head import HeadTraining, body_features, split_head
-from toolkit.checkpoint import CheckpointError, read_header
-from toolkit.config import check_fields, from_dict, param, replace, to_dict
-from toolkit.preprocess import PreprocessResult
-from toolkit.runfolder import fingerprint
-from toolkit.splits import Splits, map_splits
-from toolkit.training import (
+from toolkit.core.config import check_fields, from_dict, param, replace, to_dict
+from toolkit.core.runfolder import fingerprint
+from toolkit.image.preprocess import PreprocessResult
+from toolkit.learn.checkpoint import CheckpointError, read_header
+from toolkit.learn.splits import Splits, map_splits
+from toolkit.learn.training import (
     FitResult,
     Trainable,
     fit,

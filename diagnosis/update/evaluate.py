@@ -12,10 +12,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from diagnosis.localizer import Localizer, place_columns
+from diagnosis.localizer.protocol import Localizer, place_columns
 from retrieval.index import DescriptorIndex
 from retrieval.localizer import RetrievalLocalizer
-from toolkit.stacks import ImageStack
+from toolkit.image.stacks import ImageStack
 
 
 def metric_name(localizer: Localizer, radius_m: float = 5.0) -> str:

@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from diagnosis.detect import Detection
-from diagnosis.localizer import Localizer
+from diagnosis.change.detect import Detection
+from diagnosis.localizer.protocol import Localizer
 from diagnosis.update.classifier import ClassifierUpdateConfig, ClassifierUpdater
 from diagnosis.update.evaluate import localized, metric_name, paired_bootstrap, retrieval_hits
 from diagnosis.update.halves import split_halves
@@ -34,9 +34,9 @@ from diagnosis.update.retrieval import IndexUpdateConfig, updated_index
 from diagnosis.update.selection import SelectConfig, Selection, select_images
 from retrieval.index_map import embed_stack_images
 from retrieval.localizer import RetrievalLocalizer
-from toolkit.config import param, replace, to_dict
-from toolkit.io import read_json, write_json
-from toolkit.preprocess import PreprocessResult
+from toolkit.core.config import param, replace, to_dict
+from toolkit.core.io import read_json, write_json
+from toolkit.image.preprocess import PreprocessResult
 
 log = logging.getLogger(__name__)
 

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from toolkit.errors import ConfigError, DatasetError
-from toolkit.stacks import ImageStack
+from toolkit.core.errors import ConfigError, DatasetError
+from toolkit.image.stacks import ImageStack
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ image never changes: it is computed once per image and cached, and each update t
 the head on those features, at a few thousand images per second on a CPU. Without the body
 in the loop there is no mask augmentation (it acts on images); the head sees unmasked
 images, which is what localization after the update is measured on. Same checkpoints,
-resume and ``torchrun`` rules as full training (:func:`toolkit.training.fit`).
+resume and ``torchrun`` rules as full training (:func:`toolkit.learn.training.fit`).
 """
 
 from __future__ import annotations
@@ -18,10 +18,10 @@ import torchvision
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 
-from diagnosis.classifier import SmallCNN
-from diagnosis.train_classifier import ClassifierTraining
-from toolkit.errors import ConfigError
-from toolkit.training import RunningMean, epoch_batches, epoch_generator
+from diagnosis.localizer.classifier import SmallCNN
+from diagnosis.localizer.train_classifier import ClassifierTraining
+from toolkit.core.errors import ConfigError
+from toolkit.learn.training import RunningMean, epoch_batches, epoch_generator
 
 
 def split_head(model: nn.Module) -> tuple[nn.Module, nn.Module]:
@@ -50,7 +50,7 @@ def body_features(
 
 
 class HeadTraining:
-    """Head-only training on cached features (see :class:`toolkit.training.Trainable`).
+    """Head-only training on cached features (see :class:`toolkit.learn.training.Trainable`).
 
     It borrows the network, optimizer and scheduler of a full training run (so checkpoints
     have one layout), freezes the body and feeds the head the cached features.

@@ -22,12 +22,12 @@ from typing import Any
 
 import numpy as np
 
-from diagnosis.detect import DETECTION_KIND, Detection
+from diagnosis.change.detect import DETECTION_KIND, Detection
 from retrieval.index import INDEX_KIND
-from toolkit.errors import ConfigError
-from toolkit.io import read_json, to_json
-from toolkit.preprocess import PREPROCESS_KIND, PreprocessResult
-from toolkit.runfolder import content_id, read_manifest
+from toolkit.core.errors import ConfigError
+from toolkit.core.io import read_json, to_json
+from toolkit.core.runfolder import content_id, read_manifest
+from toolkit.image.preprocess import PREPROCESS_KIND, PreprocessResult
 
 
 def _short(value: Any) -> str:

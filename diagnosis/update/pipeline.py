@@ -2,12 +2,12 @@
 
 ``update_map(stacks, out, ...)`` is what the CLI and the notebooks call. Steps: the map's
 localizer (built for ``map_session`` from the base model if needed, as the demo does:
-:mod:`diagnosis.maps`) -> the new season's halves -> the diagnosis on the update half ->
+:mod:`diagnosis.localizer.maps`) -> the new season's halves -> the diagnosis on the update half ->
 the selection within the budget -> the update (classifier fine-tune or database growth) ->
 localization on the evaluation half before and after. The run folder holds
 ``config.json`` (the resolved configuration, written once checked), ``selection.json``,
 the updated localizer (``classifier/last.safetensors`` or ``index/``) and ``metrics.json``;
-it is a run folder (:func:`toolkit.runfolder.open_run`: locked, keyed by the configuration and
+it is a run folder (:func:`toolkit.core.runfolder.open_run`: locked, keyed by the configuration and
 the checkpoint's content, committed last), so an interrupted update reads as incomplete and
 a folder that holds an update of another configuration is refused unless ``overwrite``.
 Its inputs are checked against the seasons they claim (a detection of another season or of
@@ -25,9 +25,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from diagnosis.detect import Detection, localizer_identity
-from diagnosis.localizer import Localizer
-from diagnosis.maps import classifier_for_session, index_for_session, load_localizer
+from diagnosis.change.detect import Detection, localizer_identity
+from diagnosis.localizer.maps import classifier_for_session, index_for_session, load_localizer
+from diagnosis.localizer.protocol import Localizer
 from diagnosis.update.classifier import ClassifierUpdateConfig, ClassifierUpdater
 from diagnosis.update.evaluate import localized, metric_name
 from diagnosis.update.halves import split_halves
@@ -42,15 +42,15 @@ from diagnosis.update.place_evidence import place_evidence
 from diagnosis.update.retrieval import IndexUpdateConfig, update_retrieval
 from diagnosis.update.selection import SelectConfig, select_images
 from retrieval.localizer import RetrievalLocalizer
-from toolkit.config import param, to_dict
-from toolkit.errors import ConfigError
-from toolkit.io import read_json, write_json
-from toolkit.preprocess import PreprocessResult, open_stacks
-from toolkit.runfolder import file_digest, open_run
+from toolkit.core.config import param, to_dict
+from toolkit.core.errors import ConfigError
+from toolkit.core.io import read_json, write_json
+from toolkit.core.runfolder import file_digest, open_run
+from toolkit.image.preprocess import PreprocessResult, open_stacks
 
 log = logging.getLogger(__name__)
 
-#: The run-folder kind of an update (:func:`toolkit.runfolder.open_run`).
+#: The run-folder kind of an update (:func:`toolkit.core.runfolder.open_run`).
 UPDATE_KIND = "map update"
 
 

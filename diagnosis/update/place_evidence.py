@@ -7,9 +7,9 @@ evaluation half is never looked at; :mod:`diagnosis.update.halves`):
   localizer: the probability it puts on wrong places, ``1 - p(true place)`` (so a place's
   mean is its expected top-1 error); for the retrieval localizer also 1 where its coarse pose
   (the top-1 neighbour's) misses the true position by more than ``radius_m``.
-* **multimap**: seed 001's mutual diagnosis (:func:`diagnosis.multimap.mutual_diagnosis`):
+* **multimap**: seed 001's mutual diagnosis (:func:`diagnosis.change.multimap.mutual_diagnosis`):
   the rate at which this map fails at a place where the other maps' localizers succeed.
-* **change**: the mass of the WFM / DSL change maps (:class:`diagnosis.detect.Detection`) of
+* **change**: the mass of the WFM / DSL change maps (:class:`diagnosis.change.detect.Detection`) of
   the update images at a place, min-max scaled over places to ``[0, 1]``.
 
 Failures are the most direct evidence that updating a place will pay (they are what the
@@ -26,12 +26,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from diagnosis.detect import Detection
-from diagnosis.localizer import Localizer, place_columns
-from diagnosis.multimap import mutual_diagnosis
+from diagnosis.change.detect import Detection
+from diagnosis.change.multimap import mutual_diagnosis
+from diagnosis.localizer.protocol import Localizer, place_columns
 from retrieval.localizer import RetrievalLocalizer
-from toolkit.config import param
-from toolkit.stacks import ImageStack
+from toolkit.core.config import param
+from toolkit.image.stacks import ImageStack
 
 
 @dataclass(frozen=True)

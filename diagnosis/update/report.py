@@ -12,8 +12,8 @@ from typing import Any
 
 from matplotlib.figure import Figure
 
-from toolkit.plotting import save
-from toolkit.report import Section, Table
+from toolkit.render.plotting import save
+from toolkit.render.report import Section, Table
 
 METHODS = ("diagnosis", "random", "uniform")
 TABLE_HEADER = [

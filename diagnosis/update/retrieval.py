@@ -1,6 +1,6 @@
 """Updating the retrieval localizer: the selected new images join its database.
 
-For retrieval the database *is* the map (:mod:`diagnosis.maps`), so re-surveying a place
+For retrieval the database *is* the map (:mod:`diagnosis.localizer.maps`), so re-surveying a place
 means embedding the new images taken there and adding them, with their poses and places, to
 the faiss database; the descriptor itself is not retrained. With ``drop_stale`` the map's
 own items within ``drop_radius_m`` of a re-surveyed image go (they describe the place as it
@@ -19,8 +19,8 @@ import numpy as np
 from retrieval.index import DescriptorIndex, build_index
 from retrieval.index_map import embed_stack_images
 from retrieval.localizer import RetrievalLocalizer
-from toolkit.config import check_fields, param
-from toolkit.stacks import ImageStack
+from toolkit.core.config import check_fields, param
+from toolkit.image.stacks import ImageStack
 
 
 @dataclass(frozen=True)

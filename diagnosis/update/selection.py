@@ -26,8 +26,8 @@ import numpy as np
 
 from diagnosis.update.halves import Halves
 from diagnosis.update.place_evidence import EvidenceConfig, PlaceEvidence
-from toolkit.config import check_fields, param
-from toolkit.errors import ConfigError
+from toolkit.core.config import check_fields, param
+from toolkit.core.errors import ConfigError
 
 
 @dataclass(frozen=True)

@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from diagnosis.detect import Detection
-from diagnosis.experiments import pair_name
-from diagnosis.localizer import Localizer
-from diagnosis.maps import load_localizer
+from diagnosis.change.detect import Detection
+from diagnosis.localizer.maps import load_localizer
+from diagnosis.localizer.protocol import Localizer
+from diagnosis.score.experiments import pair_name
 from diagnosis.update.experiment import MaintenanceConfig, MaintenanceResult, maintenance_experiment
-from toolkit.preprocess import PreprocessResult
+from toolkit.image.preprocess import PreprocessResult
 
 log = logging.getLogger(__name__)
 
@@ -50,7 +50,7 @@ def maintenance_study(
 
     Args:
         classifier_of, index_of: the files of each map session's localizers (built on
-            demand, e.g. :func:`diagnosis.maps.classifier_for_session`).
+            demand, e.g. :func:`diagnosis.localizer.maps.classifier_for_session`).
         descriptor: the retrieval descriptor checkpoint.
         detections: change maps per pair and localizer name (evidence).
     """

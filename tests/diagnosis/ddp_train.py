@@ -11,9 +11,9 @@ from pathlib import Path
 
 
 def classifier(stacks: Path, run: Path) -> None:
-    from diagnosis.classifier import ClassifierConfig
-    from diagnosis.train_classifier import train_classifier
-    from toolkit.config import from_dict
+    from diagnosis.localizer.classifier import ClassifierConfig
+    from diagnosis.localizer.train_classifier import train_classifier
+    from toolkit.core.config import from_dict
 
     config = from_dict(ClassifierConfig, TINY_CLASSIFIER)
     train_classifier(stacks, run, config, progress=False)

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from diagnosis.demo import demo_config, run_demo
-from diagnosis.demo_report import summary_text
+from diagnosis.report.demo_report import summary_text
 from tests.browser import CHROMIUM, load_page
 
 
@@ -73,7 +73,7 @@ def test_outputs_follow_the_umask_and_the_folder_is_committed(demo: Path) -> Non
     import os
     import stat
 
-    from toolkit.runfolder import read_manifest
+    from toolkit.core.runfolder import read_manifest
 
     umask = os.umask(0)
     os.umask(umask)
@@ -84,7 +84,7 @@ def test_outputs_follow_the_umask_and_the_folder_is_committed(demo: Path) -> Non
 
 @pytest.mark.slow
 def test_another_configuration_into_the_same_folder_is_refused(demo: Path) -> None:
-    from toolkit.errors import ConfigError
+    from toolkit.core.errors import ConfigError
 
     config = json.loads((demo / "config.json").read_text())
     with pytest.raises(ConfigError, match=r"holds a demo of a different configuration "

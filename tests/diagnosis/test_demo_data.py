@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from diagnosis.demo import demo_config, demo_world, run_demo
-from toolkit.errors import ConfigError, DatasetError
+from toolkit.core.errors import ConfigError, DatasetError
 
 SESSIONS = ("2012-01-22", "2012-03-31", "2012-08-04", "2012-11-17")
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from diagnosis.demo import _pairs, demo_config
-from toolkit.errors import ConfigError
+from toolkit.core.errors import ConfigError
 
 SESSIONS = ["2012-01-22", "2012-03-31", "2012-08-04", "2012-11-17"]
 

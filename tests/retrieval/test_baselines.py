@@ -21,12 +21,12 @@ from retrieval.baselines import (
 from retrieval.evaluate import default_exclusion, recall_at_n
 from retrieval.localizer import RetrievalLocalizer
 from tests.synthetic import place_pattern_stack, write_stack
-from toolkit.errors import DatasetError
-from toolkit.geometry import invert, planar_pose, transform_points
-from toolkit.places import PlaceConfig, PlaceTable
-from toolkit.scan import Session
-from toolkit.scancontext import ScanContextConfig, scan_context
-from toolkit.stacks import ImageStack
+from toolkit.core.errors import DatasetError
+from toolkit.core.geometry import invert, planar_pose, transform_points
+from toolkit.datasets.scan import Session
+from toolkit.image.places import PlaceConfig, PlaceTable
+from toolkit.image.scancontext import ScanContextConfig, scan_context
+from toolkit.image.stacks import ImageStack
 
 
 def four_places() -> PlaceTable:

@@ -18,8 +18,8 @@ from retrieval.descriptor import (
     build_discriminator,
     load_backbone_weights,
 )
-from toolkit.checkpoint import CheckpointError
-from toolkit.errors import ConfigError
+from toolkit.core.errors import ConfigError
+from toolkit.learn.checkpoint import CheckpointError
 
 # Every registered backbone is checked on a square and a non-square input, 1 and 3 channels.
 SHAPES = [(1, 32, 32), (3, 40, 72)]

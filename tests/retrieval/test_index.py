@@ -17,8 +17,8 @@ from retrieval.index import (
     default_nlist,
     resolve_kind,
 )
-from toolkit.config import from_dict
-from toolkit.errors import ConfigError, DatasetError
+from toolkit.core.config import from_dict
+from toolkit.core.errors import ConfigError, DatasetError
 
 
 def unit_vectors(n: int, dim: int, seed: int = 0) -> np.ndarray:
@@ -201,8 +201,8 @@ class TestSaveLoad:
             DescriptorIndex.load(tmp_path)
 
     def test_version_mismatch_raises(self, tmp_path: Path) -> None:
-        from toolkit.io import read_json, write_json
-        from toolkit.runfolder import open_run
+        from toolkit.core.io import read_json, write_json
+        from toolkit.core.runfolder import open_run
 
         index = make(unit_vectors(10, 4), kind="flat")
         index.save(tmp_path)

@@ -22,9 +22,9 @@ from retrieval.localizer import (
     place_scores,
 )
 from tests.synthetic import place_pattern_stack
-from toolkit.errors import ConfigError, DatasetError
-from toolkit.places import PlaceConfig, PlaceTable
-from toolkit.splits import SplitConfig
+from toolkit.core.errors import ConfigError, DatasetError
+from toolkit.image.places import PlaceConfig, PlaceTable
+from toolkit.learn.splits import SplitConfig
 
 
 def flatten(images: torch.Tensor) -> torch.Tensor:

@@ -1,4 +1,4 @@
-"""Dataset readers, registered by format name; all return :class:`toolkit.scan.Session`.
+"""Dataset readers, registered by format name; all return :class:`toolkit.datasets.scan.Session`.
 
 ``open_session(format, root, name, **options)`` is the one entry point. Each reader is a pair
 (open function, session lister) in :data:`READERS`; CLI choices and conformance tests come from
@@ -13,10 +13,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from toolkit.core.errors import ConfigError, DatasetError
 from toolkit.datasets import kitti, mulran, nclt, pcd
+from toolkit.datasets.scan import Session
 from toolkit.datasets.simstate import check_simulation_finished, simulation_state
-from toolkit.errors import ConfigError, DatasetError
-from toolkit.scan import Session
 
 __all__ = [
     "READERS",

@@ -39,9 +39,9 @@ from typing import Literal
 
 import numpy as np
 
-from toolkit.errors import ConfigError, DatasetError, ScanError
-from toolkit.geometry import invert
-from toolkit.scan import Session, far_positions, leave_out, position_error
+from toolkit.core.errors import ConfigError, DatasetError, ScanError
+from toolkit.core.geometry import invert
+from toolkit.datasets.scan import Session, far_positions, leave_out, position_error
 
 log = logging.getLogger(__name__)
 

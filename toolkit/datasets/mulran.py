@@ -31,16 +31,16 @@ from pathlib import Path
 
 import numpy as np
 
+from toolkit.core.errors import DatasetError
+from toolkit.core.geometry import pose_from_xyz_rpy
 from toolkit.datasets.kitti import read_bin
+from toolkit.datasets.scan import Session, leave_out
 from toolkit.datasets.tables import (
     check_far,
     drop_repeated_stamps,
     load_table,
     read_lines,
 )
-from toolkit.errors import DatasetError
-from toolkit.geometry import pose_from_xyz_rpy
-from toolkit.scan import Session, leave_out
 
 log = logging.getLogger(__name__)
 

@@ -27,6 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
+from toolkit.core.errors import DatasetError, ScanError
+from toolkit.core.geometry import interpolate_poses, pose_from_xyz_rpy, transform_points
+from toolkit.datasets.scan import Session, leave_out
 from toolkit.datasets.simstate import check_simulation_finished
 from toolkit.datasets.tables import (
     check_far,
@@ -34,9 +37,6 @@ from toolkit.datasets.tables import (
     load_table,
     read_lines,
 )
-from toolkit.errors import DatasetError, ScanError
-from toolkit.geometry import interpolate_poses, pose_from_xyz_rpy, transform_points
-from toolkit.scan import Session, leave_out
 
 log = logging.getLogger(__name__)
 
@@ -117,7 +117,7 @@ def write_velodyne_sync(
     path: Path | str, xyz: np.ndarray, intensity: np.ndarray, laser: np.ndarray
 ) -> None:
     """Write Velodyne-frame points in NCLT encoding (atomic)."""
-    from toolkit.io import write_bytes
+    from toolkit.core.io import write_bytes
 
     write_bytes(path, encode_records(xyz, intensity, laser).tobytes())
 
@@ -197,8 +197,8 @@ def read_groundtruth(path: Path | str) -> tuple[np.ndarray, np.ndarray]:
 
 def write_groundtruth(path: Path | str, utime: np.ndarray, T_ned_body: np.ndarray) -> None:
     """Write NCLT ground truth rows ``utime,x,y,z,roll,pitch,yaw`` (atomic)."""
-    from toolkit.geometry import matrix_to_rpy
-    from toolkit.io import write_text
+    from toolkit.core.geometry import matrix_to_rpy
+    from toolkit.core.io import write_text
 
     lines = []
     for t, pose in zip(np.asarray(utime), np.asarray(T_ned_body)):

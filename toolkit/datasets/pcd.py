@@ -44,9 +44,9 @@ from typing import Literal
 
 import numpy as np
 
+from toolkit.core.errors import ConfigError, DatasetError, ScanError
 from toolkit.datasets.kitti import read_numbered_rows
-from toolkit.errors import ConfigError, DatasetError, ScanError
-from toolkit.scan import Session, far_positions, leave_out, position_error, validate_points
+from toolkit.datasets.scan import Session, far_positions, leave_out, position_error, validate_points
 
 log = logging.getLogger(__name__)
 

@@ -17,7 +17,7 @@ import json
 from pathlib import Path
 from typing import Literal
 
-from toolkit.errors import DatasetError
+from toolkit.core.errors import DatasetError
 
 #: The run-folder kind the simulator's manifest carries (``toolkit.sim.pipeline.SIM_KIND``).
 SIM_KIND = "simulated world"

@@ -7,7 +7,7 @@ What every reader of a comma-separated pose table needs, so that each fault is o
 * a line that is not a row of numbers is named by its line number;
 * a stamp given twice: an exact repeat of an earlier row is dropped with a warning (nothing is
   ambiguous), two *different* poses at one stamp are refused (which one is the truth?);
-* a position beyond :data:`toolkit.scan.MAX_POSITION_M` is refused (a unit or parsing error).
+* a position beyond :data:`toolkit.datasets.scan.MAX_POSITION_M` is refused (a unit or parsing error).
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.errors import DatasetError
-from toolkit.scan import far_positions, position_error
+from toolkit.core.errors import DatasetError
+from toolkit.datasets.scan import far_positions, position_error
 
 log = logging.getLogger(__name__)
 

@@ -10,9 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from toolkit.config import FieldError, from_dict, param
+from toolkit.core.config import FieldError, from_dict, param
+from toolkit.core.errors import ConfigError
 from toolkit.datasets.nclt import SESSION_DATES
-from toolkit.errors import ConfigError
 
 #: The simulated sessions, in time order (NCLT dates); the first is the map season.
 SEASONS: tuple[str, ...] = SESSION_DATES

@@ -2,7 +2,7 @@
 
 ``simulate(out, size, seed)`` writes real NCLT layout under ``out`` (read it back with
 ``toolkit.datasets.open_session("nclt", out, date)``) plus the exact truth under ``out/sim``.
-``out`` is a run folder (:mod:`toolkit.runfolder`, kind "simulated world"): the work is skipped
+``out`` is a run folder (:mod:`toolkit.core.runfolder`, kind "simulated world"): the work is skipped
 when it already holds a complete world of the same configuration (``sim/complete.json`` is
 written last, then the manifest), and nothing but the simulator's own outputs is ever removed.
 A folder of data the simulator did not write is refused, even with ``overwrite``.
@@ -20,17 +20,17 @@ from typing import Any
 
 import numpy as np
 
-from toolkit.config import from_dict, to_dict
+from toolkit.core.config import from_dict, to_dict
+from toolkit.core.errors import ConfigError, DatasetError
+from toolkit.core.io import read_json, write_bytes, write_json
+from toolkit.core.parallel import auto_workers, can_fork
+from toolkit.core.runfolder import MANIFEST, Overwrite, fingerprint, key_difference, open_run
 from toolkit.datasets.nclt import (
     object_ids_path,
     write_groundtruth,
     write_velodyne_sync,
     zup_to_ned,
 )
-from toolkit.errors import ConfigError, DatasetError
-from toolkit.io import read_json, write_bytes, write_json
-from toolkit.parallel import auto_workers, can_fork
-from toolkit.runfolder import MANIFEST, Overwrite, fingerprint, key_difference, open_run
 from toolkit.sim.config import MAP_SEASON, SEASONS, SimConfig, sim_config
 from toolkit.sim.lidar import single_thread_blas
 from toolkit.sim.objects import DYNAMIC_ID_MIN
@@ -226,7 +226,7 @@ def _scan_all(world: World, out: Path, progress: bool, workers: int) -> dict[str
 
 
 def _auto_workers(world: World) -> int:
-    """Forked workers for a world of a few hundred scans (:func:`toolkit.parallel.auto_workers`)."""
+    """Forked workers for a world of a few hundred scans (:func:`toolkit.core.parallel.auto_workers`)."""
     scans = sum(len(t.stamps) for trips in world.traversals.values() for t in trips)
     return auto_workers(scans, min_jobs=200) if can_fork() else 1
 
@@ -331,7 +331,7 @@ def simulate(
         overwrite: rewrite a world the simulator wrote there, of any configuration (a folder
             of other data is refused all the same).
         workers: processes for the scans (default: 2 where they can be forked, see
-            :func:`toolkit.parallel.can_fork`, and two cores are idle, else 1); outputs never depend on it.
+            :func:`toolkit.core.parallel.can_fork`, and two cores are idle, else 1); outputs never depend on it.
         render: write ``sim/world.png``.
     Raises:
         ConfigError: ``out`` holds a complete world of another configuration (pass

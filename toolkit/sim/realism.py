@@ -5,7 +5,7 @@ the seeds' representation like a real scan does. These statistics say how much i
 session or file (simulated or real):
 
 - points per scan;
-- BEV occupancy: the fraction of non-zero pixels of :func:`toolkit.bev.mnth_image` in the
+- BEV occupancy: the fraction of non-zero pixels of :func:`toolkit.image.bev.mnth_image` in the
   seeds' band (0.5-1.5 m above ground) at the ``cpu`` and ``wide`` presets;
 - the histogram of horizontal ranges;
 - the return rate of each laser (beam), where the files carry laser ids: returns per firing,
@@ -26,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from toolkit.bev import mnth_image, preset
-from toolkit.errors import ScanError
+from toolkit.core.errors import ScanError
+from toolkit.image.bev import mnth_image, preset
 
 #: Horizontal range bins of the histogram [m].
 RANGE_EDGES_M = (0.0, 5.0, 10.0, 20.0, 40.0, 80.0, np.inf)
@@ -135,12 +135,12 @@ def session_clouds(root: Path | str, session: str, every: int = 1) -> Iterable[C
     pose, with its laser ids read from the raw records.
 
     The height offset is the simulator's ``body_height_m`` where ``root/sim/config.json``
-    exists, else the ground estimate of :func:`toolkit.preprocess.estimate_height_offset`.
+    exists, else the ground estimate of :func:`toolkit.image.preprocess.estimate_height_offset`.
     """
     from toolkit.datasets import open_session
     from toolkit.datasets.nclt import read_velodyne_sync
-    from toolkit.preprocess import default_height_offset
-    from toolkit.stacks import level_points
+    from toolkit.image.preprocess import default_height_offset
+    from toolkit.image.stacks import level_points
 
     root = Path(root)
     sess = open_session("nclt", root, session)

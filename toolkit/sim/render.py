@@ -76,7 +76,7 @@ def render_world(world: World, path: Path | str, dpi: int = 80) -> Path:
     from matplotlib.colors import to_rgba
     from matplotlib.figure import Figure
 
-    from toolkit.io import atomic_path
+    from toolkit.core.io import atomic_path
 
     fig = Figure(figsize=(14, 14), dpi=dpi)
     FigureCanvasAgg(fig)

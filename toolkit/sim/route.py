@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from toolkit.errors import ConfigError
+from toolkit.core.errors import ConfigError
 from toolkit.sim.config import MAP_SEASON, SEASONS, SESSION_START_UTC, SimConfig
 from toolkit.sim.terrain import Terrain
 

@@ -23,8 +23,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from toolkit.errors import DatasetError
-from toolkit.io import read_json, read_npy, write_npy, write_text
+from toolkit.core.errors import DatasetError
+from toolkit.core.io import read_json, read_npy, write_npy, write_text
 from toolkit.sim.config import MAP_SEASON, SEASON_LABELS, SEASONS, season_name
 from toolkit.sim.objects import (
     BOX,

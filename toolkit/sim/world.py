@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from toolkit.errors import ConfigError
+from toolkit.core.errors import ConfigError
 from toolkit.sim.campus import Campus, build_campus
 from toolkit.sim.config import SEASONS, SimConfig, season_name
 from toolkit.sim.lidar import (

@@ -1,0 +1,244 @@
+"""What counts as evidence of change: the registry of evidence kinds a detector can use.
+
+Issue 10's study (``benchmarks/bench_change_detection.py``, notebook 04) decided between them.
+A masked query fails mostly because its window holds little static structure, changed or
+not, so the seeds' literal evidence (``failure``) tracks emptiness; the live answer has to be
+contrasted with the map's own answer for the same region, the *map twin* (the map image
+nearest the live pose, moved into the live frame: :mod:`diagnosis.evidence.twin`). Kinds, each one
+function from the same inputs to per-pixel maps and per-window values (higher = change):
+
+* ``failure`` (seeds 000/001): the live window's failure, rank or ``-log p``, with the entropy
+  policy of :class:`diagnosis.change.fusion.FusionConfig`; windows fused per pixel.
+* ``twin-failure``: the live window's ``-log p`` minus the twin window's (the paired control).
+* ``twin-answers``: the Jensen-Shannon divergence between the localizer's whole answers (PDVs)
+  to the live window and to the twin window: an unchanged region gets the same answer however
+  little it tells; seed 001's consistency between synthetic maps, made pairwise.
+* ``twin-features``: the localizer's own features of the live image against those of the twin
+  (cosine distance per feature cell, shift-tolerant by ``tolerance_m``), the smallest over the
+  ``twins`` nearest map images (a difference one view of the map explains, by its viewpoint
+  or its sampling, is no change), upsampled to pixels; a window's value is the mean over its
+  evidence region's occupied pixels (``region``). Features of a masked window equal the
+  full image's inside it (up to the first layers' few-pixel reach across its border), so one
+  forward pass per image answers every window: no query is made.
+
+Only the twin kinds can find removed objects (a live image shows them as empty space); their
+map twin is the localizer's own map data (classifier: its training images; retrieval: its
+database), never a separately built background model.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+
+from diagnosis.change.fusion import FusionConfig, fuse, mean_fusion, query_values, region_means
+from diagnosis.evidence.engine import QueryResults, run_queries
+from diagnosis.localizer.protocol import FeatureLocalizer, Localizer
+from toolkit.core.config import FieldError, check_fields, param
+from toolkit.image.masks import MaskMode
+
+
+@dataclass(frozen=True)
+class EvidenceConfig:
+    kind: str = param(
+        "twin-features",
+        "evidence of change: twin-features (the localizer's features against the map's), "
+        "twin-answers (its answers to live and map windows), twin-failure (live minus map "
+        "window failure) or failure (the live window's failure, the seeds')",
+    )
+    level: int = param(
+        0, "twin-features: feature map compared (0 = the localizer's finest)", ">= 0"
+    )
+    tolerance_m: float = param(
+        1.2,
+        "twin-features: a feature matched within this shift is no change [m], in whole feature"
+        " cells (none at the cpu preset's 2.4 m level-0 cells; finer images get one or more)",
+        ">= 0",
+    )
+    region: Literal["all", "occupied"] = param(
+        "occupied", "twin-features: a window's value is its mean over all / occupied pixels"
+    )
+    twins: int = param(
+        5, "twin-features: map images compared, nearest first; a change differs from all", ">= 1"
+    )
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if self.kind not in EVIDENCE:
+            raise FieldError(
+                "EvidenceConfig", "kind",
+                f"must be one of {', '.join(EVIDENCE)} (got {self.kind!r})",
+            )  # fmt: skip
+
+    @property
+    def needs_twin(self) -> bool:
+        return self.kind.startswith("twin-")
+
+
+@dataclass
+class EvidenceInputs:
+    """Live images ``[B, C, H, W]``, their places ``[B]``, windows ``[B, M, 4]`` and mode; the
+    warped map twins ``[B, K, C, H, W]`` nearest first, or ``[B, C, H, W]`` for one (twin
+    kinds; :attr:`diagnosis.evidence.twin.Twins.views`); the pixel size [m] of the images."""
+
+    localizer: Localizer
+    images: torch.Tensor
+    targets: torch.Tensor
+    windows: torch.Tensor
+    mode: MaskMode
+    twins: torch.Tensor | None = None
+    resolution_m: float = 1.0
+    chunk_size: int = 256
+    answers: dict[str, QueryResults] | None = None  # "live" / "twin", with PDVs: replayed
+
+
+@dataclass
+class Evidence:
+    """maps float32 ``[B, H, W]``, values float32 ``[B, M]``, the live queries (None when the
+    kind made none) and the twin's."""
+
+    maps: torch.Tensor
+    values: torch.Tensor
+    queries: QueryResults | None
+    twin_queries: QueryResults | None = None
+
+
+def ask(x: EvidenceInputs, side: str = "live") -> QueryResults:
+    """The localizer's answers (with PDVs) to the windows of the live images or the twins;
+    given ``answers`` are replayed (an answer does not depend on when it is asked, so kinds
+    and studies share one set of queries)."""
+    if x.answers is not None and side in x.answers:
+        return x.answers[side]
+    images = x.images if side == "live" else _twins(x)
+    return run_queries(
+        x.localizer, images, x.targets, x.windows, x.mode, chunk_size=x.chunk_size,
+        keep_pdv=True,
+    )  # fmt: skip
+
+
+def _views(x: EvidenceInputs) -> torch.Tensor:
+    """The twins as ``[B, K, C, H, W]``."""
+    if x.twins is None:
+        raise ValueError("this evidence compares with the map twin: pass the twin images")
+    views = x.twins[:, None] if x.twins.ndim == 4 else x.twins
+    if views.ndim != 5 or views.shape[:1] + views.shape[2:] != x.images.shape:
+        raise ValueError(f"twins {list(x.twins.shape)} do not match images {list(x.images.shape)}")
+    return views
+
+
+def _twins(x: EvidenceInputs) -> torch.Tensor:
+    """The nearest twin ``[B, C, H, W]`` (what the query-based kinds ask about)."""
+    return _views(x)[:, 0]
+
+
+def _fused(x: EvidenceInputs, values: torch.Tensor) -> torch.Tensor:
+    h, w = x.images.shape[-2:]
+    return mean_fusion(x.windows, values, torch.ones_like(values), x.mode, h, w)
+
+
+def failure(x: EvidenceInputs, config: EvidenceConfig, fusion: FusionConfig) -> Evidence:
+    live = ask(x)
+    h, w = x.images.shape[-2:]
+    return Evidence(fuse(live, h, w, fusion), query_values(live, fusion)[0], live)
+
+
+def neg_log_p(results: QueryResults) -> torch.Tensor:
+    return -torch.log(results.target_prob.clamp_min(1e-12))
+
+
+def twin_failure(x: EvidenceInputs, config: EvidenceConfig, fusion: FusionConfig) -> Evidence:
+    live, twin = ask(x), ask(x, "twin")
+    values = neg_log_p(live) - neg_log_p(twin)
+    return Evidence(_fused(x, values), values, live, twin)
+
+
+def js_divergence(p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+    """Jensen-Shannon divergence [nats] between PDVs ``[..., P]`` (0 = same answer, <= ln 2)."""
+    m = 0.5 * (p + q)
+
+    def kl(a: torch.Tensor) -> torch.Tensor:
+        return (a * (torch.log(a.clamp_min(1e-12)) - torch.log(m.clamp_min(1e-12)))).sum(-1)
+
+    return (0.5 * kl(p) + 0.5 * kl(q)).clamp_min(0.0)
+
+
+def twin_answers(x: EvidenceInputs, config: EvidenceConfig, fusion: FusionConfig) -> Evidence:
+    live, twin = ask(x), ask(x, "twin")
+    if live.pdv is None or twin.pdv is None:
+        raise ValueError("twin-answers compares whole answers: replayed answers need their PDVs")
+    values = js_divergence(live.pdv, twin.pdv).float()
+    return Evidence(_fused(x, values), values, live, twin)
+
+
+def feature_distance(a: torch.Tensor, b: torch.Tensor, tolerance: int = 0) -> torch.Tensor:
+    """float32 ``[B, h, w]``: per feature cell, the squared distance of the unit feature vectors
+    of ``a`` and ``b`` (``[B, C, h, w]``, in ``[0, 4]``), each side matched to its best cell of
+    the other within ``tolerance`` cells (Chebyshev), the larger of the two sides."""
+    a, b = F.normalize(a.float(), dim=1), F.normalize(b.float(), dim=1)
+    if tolerance == 0:
+        return (a - b).pow(2).sum(1)
+    h, w = a.shape[-2:]
+    t = tolerance
+
+    def best(u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        pad = F.pad(v, (t, t, t, t))
+        shifts = [
+            (u - pad[..., i : i + h, j : j + w]).pow(2).sum(1)
+            for i in range(2 * t + 1)
+            for j in range(2 * t + 1)
+        ]
+        return torch.stack(shifts).amin(0)
+
+    return torch.maximum(best(a, b), best(b, a))
+
+
+def twin_features(x: EvidenceInputs, config: EvidenceConfig, fusion: FusionConfig) -> Evidence:
+    loc = x.localizer
+    if not isinstance(loc, FeatureLocalizer):
+        raise ValueError(f"{type(loc).__name__} shows no feature maps (needs feature_maps)")
+    views = _views(x)
+    if views.shape[1] < config.twins:
+        raise ValueError(f"twin-features compares {config.twins} twins, {views.shape[1]} given")
+    live = loc.feature_maps(x.images)
+    if config.level >= len(live):
+        raise ValueError(f"feature level {config.level}: the localizer has {len(live)} levels")
+    a = live[config.level]
+    h, w = x.images.shape[-2:]
+    cell_m = x.resolution_m * h / a.shape[-2]
+    tolerance = int(config.tolerance_m // cell_m + 1e-9)
+    d = torch.stack(
+        [
+            feature_distance(a, loc.feature_maps(views[:, k])[config.level], tolerance)
+            for k in range(config.twins)
+        ]
+    ).amin(0)  # what any of the map's views shows is no change
+    maps = F.interpolate(d[:, None], size=(h, w), mode="bilinear", align_corners=False)[:, 0]
+    if config.region == "all":
+        return Evidence(maps.float(), region_means(maps, x.windows, x.mode), None)
+    occupied = ((x.images.amax(1) > 0) | (views[:, : config.twins].amax(dim=(1, 2)) > 0)).float()
+    total = region_means(maps * occupied, x.windows, x.mode)
+    share = region_means(occupied, x.windows, x.mode)
+    values = torch.where(share > 0, total / share.clamp_min(1e-9), torch.zeros_like(total))
+    return Evidence(maps.float(), values, None)
+
+
+EvidenceKind = Callable[[EvidenceInputs, EvidenceConfig, FusionConfig], Evidence]
+
+#: kind name -> function (module docstring). A new kind is one entry.
+EVIDENCE: dict[str, EvidenceKind] = {
+    "failure": failure,
+    "twin-failure": twin_failure,
+    "twin-answers": twin_answers,
+    "twin-features": twin_features,
+}
+
+
+def gather_evidence(
+    inputs: EvidenceInputs, config: EvidenceConfig, fusion: FusionConfig
+) -> Evidence:
+    """The change maps and window values of ``config.kind`` for these inputs."""
+    return EVIDENCE[config.kind](inputs, config, fusion)

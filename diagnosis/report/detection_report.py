@@ -1,0 +1,125 @@
+"""The change-detection sections of the demo report: the default evidence beside seed 001's
+literal settings under the protocol (intervals, the best no-localizer baseline), the study of
+why masked queries fail, and the multi-map flags scored against the truth."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from diagnosis.evidence.study import plot_localizability, plot_window_study
+from toolkit.render.report import Section, Table
+from toolkit.score.bootstrap import format_interval
+
+PRESET_HEADER = [
+    "pair",
+    "localizer",
+    "preset",
+    "cell mAP",
+    "x random [95%]",
+    "x best baseline [95%]",
+    "added x baseline",
+    "removed x baseline",
+    "region AP",
+    "x random [95%]",
+    "x baseline [95%]",
+]
+
+
+def _num(x: Any) -> str:
+    return "n/a" if x is None or x != x else f"{x:.3f}"
+
+
+def preset_rows(presets: Mapping[str, Any]) -> list[list[str]]:
+    """One row per (pair, localizer, preset) from the demo's ``metrics["presets"]``."""
+    rows = []
+    for pair, by_loc in presets.items():
+        for loc, by_preset in by_loc.items():
+            for preset, f in by_preset.items():
+                c, r = f["cell"], f.get("region", {})
+                rows.append(
+                    [
+                        pair,
+                        loc,
+                        preset,
+                        _num(c["all"]["map"]),
+                        format_interval(c["all"]["x_random"]),
+                        f"{format_interval(c['all']['x_baseline'])} ({c['all']['baseline']})",
+                        format_interval(c["added"]["x_baseline"]),
+                        format_interval(c["removed"]["x_baseline"]),
+                        _num(r.get("ap")),
+                        format_interval(r.get("x_random")),
+                        f"{format_interval(r.get('x_baseline'))} ({r.get('baseline', '-')})",
+                    ]
+                )
+    return rows
+
+
+def preset_section(metrics: Mapping[str, Any]) -> Section:
+    return Section(
+        "Change detection: the default evidence beside the paper's",
+        text=[
+            "default: the localizer's own features of the live image against its map twin "
+            "(the map image nearest the live pose, moved into the live frame; "
+            "diagnosis.evidence.registry twin-features). paper: seed 001 literally (erased windows, "
+            "1/sum(1/r) rank fusion, the entropy bonus). Each ratio has its paired-bootstrap "
+            "95% interval over the live images. 'best baseline' is the best detector that "
+            "uses the live image alone (emptiness, sparsity, range, height; "
+            "diagnosis.evidence.baselines), chosen on these very images. 'added' ranks the cells the "
+            "live scan occupies, 'removed' the cells it leaves empty (objects gone since the "
+            "map: only the map can show them)."
+        ],
+        tables=[Table(PRESET_HEADER, preset_rows(metrics.get("presets", {})), "protocol")],
+    )
+
+
+def study_section(studies: Mapping[str, Mapping[str, Any]], figs: Path) -> Section:
+    """Scatter plots and localizability curves of :func:`diagnosis.score.experiments.pair_study`."""
+    paths: list[Path] = []
+    rows = []
+    for pair, per_loc in studies.items():
+        slug = pair.replace("->", "-")
+        for loc, s in per_loc.items():
+            scatter, curves = (
+                figs / f"study_{slug}_{loc}.png",
+                figs / f"localizable_{slug}_{loc}.png",
+            )
+            plot_window_study(s["study"], f"{pair}, {loc}: per window", scatter)
+            plot_localizability(s["localizability"], f"{pair}, {loc}", curves)
+            paths += [scatter, curves]
+            c = s["correlations"]
+            keys = ("failure_vs_changed_ratio", "failure_vs_occupancy", "failure_vs_twin_failure")
+            rows.append([pair, loc] + [f"{c[k]:+.2f}" for k in keys])
+    return Section(
+        "Why masked queries fail",
+        text=[
+            "Per window (32 windows of 50 px, keep): the seeds' failure value against the "
+            "window's changed ratio, its occupied share and the same window's failure on the "
+            "map twin (Spearman correlations in the table). Then how often windows localize at "
+            "rank 1, nearly unchanged ones (changed ratio < 5%) against changed ones (> CR), "
+            "per mask side and mode. Notebook 04 walks through the same study."
+        ],
+        tables=[
+            Table(
+                ["pair", "localizer", "vs changed ratio", "vs occupancy", "vs map twin"],
+                rows,
+                "Spearman correlation of the live window's failure",
+            )
+        ],
+        figures=paths,
+    )
+
+
+def multimap_truth_text(mm: Mapping[str, Any]) -> str:
+    """One line: the multi-map inconsistency's AP against each map's exact change amount."""
+    t = mm.get("truth_scores")
+    if not t:
+        return ""
+    return (
+        f"Against the truth ({t['pairs']} place x map pairs of the other seasons; changed = "
+        f"change amount above the median, {t['median_amount_m2']:.1f} m^2 of objects in the "
+        f"band): inconsistency AP {_num(t['ap'])} (positive rate {_num(t['positive_rate'])}), "
+        f"Spearman {_num(t['spearman'])} with the amount, flagged pairs changed "
+        f"{_num(t['flagged_precision'])}."
+    )

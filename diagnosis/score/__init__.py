@@ -1,0 +1,1 @@
+"""Scoring detections: against ground truth, under the protocol (random and the best no-localizer baseline), season-pair experiments."""

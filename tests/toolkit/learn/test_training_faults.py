@@ -1,0 +1,258 @@
+"""Training faults (issue 15): a diverged epoch is never "best", a checkpoint of an unfinished
+run says so wherever it is used, and ``--resume`` never claims a fresh run's key for other
+weights. A toy task drives :func:`toolkit.learn.training.fit` in milliseconds; the classifier on
+synthetic stacks checks the real schedules."""
+
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+from torch import nn
+
+from toolkit.core.errors import ConfigError, TrainingError
+from toolkit.core.io import read_json
+from toolkit.learn.checkpoint import (
+    CheckpointError,
+    load_checkpoint,
+    load_weights_file,
+    read_header,
+    save_checkpoint,
+)
+from toolkit.learn.training import check_trained, fit
+
+NAN = float("nan")
+
+
+class Toy:
+    """A linear model whose validation score rises every epoch (a diverged epoch included,
+    like the NaN classifier's "val top-1 0.211": argmax of NaN logits is class 0). With
+    ``spans`` its step follows a cosine over ``total`` epochs, restored from the checkpoint
+    like a torch scheduler's ``T_max``."""
+
+    def __init__(
+        self, total: int = 4, diverge_at: int | None = None, how: str = "loss", spans: bool = True
+    ) -> None:
+        torch.manual_seed(0)
+        self.model = nn.Linear(3, 2)
+        self.optimizer = torch.optim.SGD(self.model.parameters(), lr=0.1)
+        self.total, self.diverge_at, self.how = total, diverge_at, how
+        self.schedule_spans_epochs = spans
+        self.interrupt_at: int | None = None
+        self.epoch = -1
+
+    def state(self) -> dict[str, Any]:
+        return {
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "schedule": {"total": self.total},
+        }
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.total = int(state["schedule"]["total"])
+
+    def train_epoch(self, epoch: int, progress: bool) -> dict[str, float]:
+        if epoch == self.interrupt_at:
+            raise KeyboardInterrupt
+        self.epoch = epoch
+        with torch.no_grad():
+            if epoch == self.diverge_at and self.how == "loss":
+                self.model.weight.fill_(NAN)
+                return {"loss": NAN}
+            if epoch == self.diverge_at:  # finite loss, infinite weights
+                self.model.bias.fill_(math.inf)
+            else:
+                step = math.cos(math.pi * epoch / self.total) if self.schedule_spans_epochs else 1
+                self.model.weight.add_(0.1 * step)
+        return {"loss": 1.0 / (epoch + 1)}
+
+    def validate(self) -> dict[str, float]:
+        return {"val": 0.1 * (self.epoch + 1)}
+
+
+def run(task: Toy | None, folder: Path, epochs: int, **kw: Any) -> Any:
+    task = task or Toy(epochs)
+    header = {"kind": "toy", "config": {"lr": 0.1}, "runtime": {"epochs": epochs}}
+    return fit(
+        task, folder, epochs=epochs, select_metric="val", select_mode="max", header=header,
+        progress=False, **kw,
+    )  # fmt: skip
+
+
+class TestDivergence:
+    @pytest.mark.parametrize(
+        ("how", "named"), [("loss", "loss nan"), ("weights", "non-finite weights in model.bias")]
+    )
+    def test_a_diverged_epoch_stops_training_and_is_never_best(
+        self, tmp_path: Path, how: str, named: str
+    ) -> None:
+        """Regression: `train-classifier --lr nan` committed a checkpoint of NaNs as "best val
+        top-1 0.211", and `detect` then reported top-1 1.000."""
+        folder = tmp_path / "run"
+        with pytest.raises(TrainingError) as err:
+            run(Toy(4, diverge_at=2, how=how), folder, 4)
+        message = str(err.value)
+        assert "\n" not in message
+        assert message.startswith(f"{folder}: training diverged in epoch 3/4 ({named})")
+        assert "last.safetensors keeps epoch 2/4" in message and "--overwrite" in message
+        # The last good epoch is kept, nothing of the diverged one is best.
+        assert read_header(folder / "last.safetensors")["epoch"] == 1
+        assert read_header(folder / "best.safetensors")["epoch"] == 1
+        states, _ = load_checkpoint(folder / "last.safetensors")
+        assert all(bool(torch.isfinite(v).all()) for v in states["model"].values())
+        assert [int(r["epoch"]) for r in _metrics(folder)] == [0, 1]
+        # ... and the run is not finished: its best checkpoint is not taken for a result.
+        assert read_json(folder / "manifest.json")["complete"] is False
+        with pytest.raises(CheckpointError, match="unfinished training run"):
+            check_trained(folder / "best.safetensors")
+
+    def test_a_first_epoch_that_diverges_writes_no_checkpoint(self, tmp_path: Path) -> None:
+        with pytest.raises(TrainingError, match=r"epoch 1/2 \(loss nan\).*no epoch finished"):
+            run(Toy(2, diverge_at=0), tmp_path / "run", 2)
+        assert not (tmp_path / "run" / "best.safetensors").exists()
+        assert not (tmp_path / "run" / "last.safetensors").exists()
+
+    def test_a_checkpoint_of_non_finite_weights_is_refused(self, tmp_path: Path) -> None:
+        """A NaN checkpoint (written before this check) is not loaded as a model."""
+        path = tmp_path / "nan.safetensors"
+        save_checkpoint(path, {"model": {"w": torch.full((2,), NAN)}}, {"kind": "toy"})
+        with pytest.raises(CheckpointError, match=r"non-finite values \(model.w\)"):
+            load_checkpoint(path)
+        with pytest.raises(CheckpointError, match="non-finite"):
+            load_weights_file(path)
+
+    def test_the_classifier_diverging_is_one_error(self, stacks: Path, tmp_path: Path) -> None:
+        from diagnosis.localizer.train_classifier import train_classifier
+
+        with pytest.raises(TrainingError, match="training diverged in epoch 1/2"):
+            train_classifier(stacks, tmp_path / "run", tiny(lr=1e30), progress=False)
+        assert not (tmp_path / "run" / "best.safetensors").exists()
+
+
+def _metrics(folder: Path) -> list[dict[str, float]]:
+    from toolkit.learn.training import read_metrics
+
+    return read_metrics(folder / "metrics.csv")
+
+
+class TestUnfinishedCheckpoints:
+    @pytest.fixture
+    def cut(self, tmp_path: Path) -> Path:
+        """A run of 3 epochs killed in its second one: best/last of epoch 1 only."""
+        task = Toy(3)
+        task.interrupt_at = 1
+        with pytest.raises(KeyboardInterrupt):
+            run(task, tmp_path / "cut", 3)
+        return tmp_path / "cut"
+
+    def test_an_unfinished_runs_checkpoint_is_refused_wherever_it_is_used(
+        self, cut: Path, tmp_path: Path
+    ) -> None:
+        """Regression: a checkpoint of an interrupted run given as `--weights` (or to an
+        update's fine-tune) was used silently. Naming the file does not change the answer;
+        a copy out of the run folder is the deliberate way to use such weights."""
+        best = cut / "best.safetensors"
+        for use in (check_trained, load_weights_file):
+            with pytest.raises(CheckpointError) as err:
+                use(best)
+            message = str(err.value)
+            assert message.startswith(f"{best}: from an unfinished training run ({cut}: ")
+            assert "1 of 3 epochs done" in message and "--resume" in message
+            assert "copy the file out of the run folder" in message and "\n" not in message
+        mine = tmp_path / "mine.safetensors"
+        shutil.copy(best, mine)
+        check_trained(mine)
+        assert set(load_weights_file(mine)) == {"weight", "bias"}
+        # Finished with --resume, it is a checkpoint like any other.
+        run(None, cut, 3, resume=True)
+        check_trained(best)
+        assert set(load_weights_file(best)) == {"weight", "bias"}
+
+
+class TestResumeSchedule:
+    def test_resume_may_not_change_a_schedule_that_spans_the_epochs(self, tmp_path: Path) -> None:
+        """Regression: `--resume --train-epochs 2` on a finished 1-epoch run claimed the key of
+        a fresh 2-epoch run with other weights (the cosine schedule restarted)."""
+        folder = tmp_path / "run"
+        run(None, folder, 1)
+        before = (folder / "last.safetensors").read_bytes()
+        with pytest.raises(ConfigError) as err:
+            run(None, folder, 2, resume=True)
+        assert str(err.value) == (
+            f"{folder}: the run there was trained with epochs=1; --resume continues the same "
+            "schedule (its learning rate follows epochs=1, a fresh 2-epoch run's does not); "
+            "train into a new --out or pass --overwrite (or resume it with --train-epochs 1)"
+        )
+        assert (folder / "last.safetensors").read_bytes() == before
+        assert read_json(folder / "manifest.json")["complete"] is True
+
+    def test_a_run_trained_further_is_not_passed_off_as_a_shorter_one(self, tmp_path: Path) -> None:
+        run(Toy(2, spans=False), tmp_path / "run", 2)
+        with pytest.raises(ConfigError, match="has trained 2 epochs already, more than the 1"):
+            run(Toy(1, spans=False), tmp_path / "run", 1, resume=True)
+
+    def test_a_pipelines_own_folder_is_retrained_instead(self, tmp_path: Path) -> None:
+        """Under overwrite="stale" (the demo's, an update's own folder) the run is replaced:
+        the result is the fresh run's, not a restarted schedule's."""
+        run(None, tmp_path / "run", 1)
+        resumed = run(None, tmp_path / "run", 2, resume=True, overwrite="stale")
+        fresh = run(None, tmp_path / "fresh", 2)
+        assert [r["epoch"] for r in resumed.history] == [0.0, 1.0]
+        assert _weights(resumed.last_path) == _weights(fresh.last_path)
+
+    def test_the_classifier_never_gives_one_key_two_weights(
+        self, stacks: Path, tmp_path: Path
+    ) -> None:
+        """A finished 1-epoch run resumed with 2 epochs vs a fresh 2-epoch run: refused under
+        cosine decay; allowed under step decay, where it reaches the fresh run's weights."""
+        from diagnosis.localizer.train_classifier import train_classifier
+
+        for step in (0, 1):  # 0: cosine over the epochs; 1: halve every epoch
+            one = tiny(lr_step_epochs=step, train={**TRAIN, "epochs": 1})
+            two = tiny(lr_step_epochs=step, train={**TRAIN, "epochs": 2})
+            fresh = train_classifier(stacks, tmp_path / f"fresh{step}", two, progress=False)
+            train_classifier(stacks, tmp_path / f"cut{step}", one, progress=False)
+            try:
+                resumed = train_classifier(
+                    stacks, tmp_path / f"cut{step}", two, resume=True, progress=False
+                )
+            except ConfigError as exc:
+                assert step == 0 and "was trained with epochs=1" in str(exc)
+                continue
+            assert step == 1, "a resumed cosine run must be refused"
+            same_key = _key(fresh.run_dir) == _key(resumed.run_dir)
+            assert not same_key or _weights(fresh.last_path) == _weights(resumed.last_path)
+            assert same_key
+
+
+def _key(folder: Path) -> Any:
+    return read_json(folder / "manifest.json")["fingerprint"]
+
+
+def _weights(path: Path) -> dict[str, list[float]]:
+    states, _ = load_checkpoint(path)
+    return {k: v.flatten().tolist() for k, v in states["model"].items()}
+
+
+TRAIN = {"epochs": 2, "batch_size": 16, "device": "cpu", "threads": 1}
+
+
+def tiny(**changes: Any) -> Any:
+    from diagnosis.localizer.classifier import ClassifierConfig
+    from toolkit.core.config import from_dict
+
+    base = {"width": 8, "norm": "group", "dropout": 0.0, "augment": {"mask_sides": [8, 16]}}
+    return from_dict(ClassifierConfig, {**base, "train": TRAIN, **changes})
+
+
+@pytest.fixture(scope="module")
+def stacks(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from tests.synthetic import synthetic_stacks
+
+    return synthetic_stacks(tmp_path_factory.mktemp("stacks"), per_place=10)

@@ -1,0 +1,67 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from toolkit.score.bootstrap import paired_bootstrap, pooled_ap_ratio, ratio_of_means
+from toolkit.score.metrics import average_precision
+
+
+def test_constant_statistic_has_a_point_interval() -> None:
+    iv = paired_bootstrap(lambda idx: 2.0, 5, resamples=50)
+    assert (iv.value, iv.low, iv.high) == (2.0, 2.0, 2.0)
+
+
+def test_deterministic_from_seed() -> None:
+    a = np.random.default_rng(1).random(20)
+    one = ratio_of_means(a, np.ones(20), resamples=200, seed=3)
+    two = ratio_of_means(a, np.ones(20), resamples=200, seed=3)
+    assert one == two
+
+
+def test_ratio_of_means_known_value_and_interval_brackets_it() -> None:
+    # method AP 0.4 on half the images, 0.2 on the rest; random 0.1 everywhere -> 3x
+    num = np.array([0.4, 0.2] * 10)
+    iv = ratio_of_means(num, np.full(20, 0.1), resamples=500)
+    assert iv.value == pytest.approx(3.0)
+    assert 2.0 <= iv.low <= 3.0 <= iv.high <= 4.0
+
+
+def test_ratio_of_means_leaves_out_nan_images() -> None:
+    iv = ratio_of_means(np.array([0.5, np.nan, 0.5]), np.array([0.25, 0.25, np.nan]))
+    assert iv.value == pytest.approx(2.0)
+
+
+def test_pooled_ap_ratio_against_random_and_a_reference() -> None:
+    labels = np.array([[True, False, False, False]] * 6)
+    perfect = labels.astype(float)
+    iv = pooled_ap_ratio(perfect, labels, resamples=100)
+    assert iv.value == pytest.approx(4.0) and iv.low == pytest.approx(4.0)
+    same = pooled_ap_ratio(perfect, labels, reference=perfect, resamples=100)
+    assert same.value == same.low == same.high == pytest.approx(1.0)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(2, 12), st.integers(0, 10_000))
+def test_paired_interval_contains_full_sample_ratio_of_identical_methods(b: int, seed: int) -> None:
+    # A method compared with itself is 1.0 on every resample, whatever the data.
+    rng = np.random.default_rng(seed)
+    s = rng.random((b, 5))
+    y = rng.random((b, 5)) < 0.3
+    y[0, 0] = True
+    iv = pooled_ap_ratio(s, y, reference=s, resamples=30)
+    assert iv.low == pytest.approx(1.0) and iv.high == pytest.approx(1.0)
+    assert iv.value == pytest.approx(
+        average_precision(s.ravel(), y.ravel()) / average_precision(s.ravel(), y.ravel())
+    )
+
+
+def test_bad_arguments() -> None:
+    with pytest.raises(ValueError):
+        paired_bootstrap(lambda idx: 1.0, 0)
+    with pytest.raises(ValueError, match="numerator"):
+        ratio_of_means(np.ones(3), np.ones(4))
+    with pytest.raises(ValueError, match="scores and labels"):
+        pooled_ap_ratio(np.ones((2, 3)), np.ones((2, 4), bool))

@@ -1,0 +1,469 @@
+"""Metrics: AP definitions (known values, ties, properties), cell / region / point level on
+hand-made 8 x 8 truths, truth agreement, the oracle and random baselines, rendering."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from toolkit.datasets.scan import Scan
+from toolkit.image.bev import BEVConfig
+from toolkit.score.metrics import (
+    agreement,
+    average_precision,
+    cell_level,
+    cell_pr_curve,
+    interpolated_ap,
+    oracle_scores,
+    point_level,
+    precision_recall_curve,
+    random_scores,
+    region_level,
+    region_ratios,
+    render,
+    resample,
+    sweep_cr,
+    truth_flag_rates,
+    window_cells,
+)
+from toolkit.truth.groundtruth import CellTruth, changed_cells
+from toolkit.truth.registration import Registration
+
+REJECTED = Registration(np.eye(4), 0.1, 0.3, "icp", False, "fitness 0.100 < min_fitness 0.5")
+
+
+def truth(changed: np.ndarray, occupied: np.ndarray | None = None, **kw: Any) -> CellTruth:
+    """A data truth with these labels (live heights 1 where changed, maps empty)."""
+    occupied = changed.copy() if occupied is None else occupied
+    fields: dict[str, Any] = {
+        "changed": changed,
+        "live_height": changed.astype(np.float32),
+        "map_height": np.zeros(changed.shape, np.float32),
+        "live_occupied": occupied,
+        "map_occupied": np.zeros_like(occupied),
+        "live_seen": np.ones_like(occupied),
+        "map_seen": np.ones_like(occupied),
+        "cell_m": 0.3,
+        "source": "data",
+        "th_percent": 20.0,
+        "tolerance_cells": 0,
+        "scan_index": 0,
+        "stamp": 0,
+        "registration": None,
+        "T_world_sensor": np.eye(4),
+    }
+    fields.update(kw)
+    return CellTruth(**fields)
+
+
+# ----------------------------------------------------------------------------- AP
+def test_ap_known_values() -> None:
+    # Ranked labels 1 0 1 0: precision at the two positives 1/1 and 2/3 -> AP 5/6.
+    s = np.array([0.9, 0.8, 0.7, 0.6])
+    assert average_precision(s, np.array([1, 0, 1, 0])) == pytest.approx(5 / 6)
+    # Ranked 0 1 1 0: blocks (P, R) = (0, 0), (1/2, 1/2), (2/3, 1), (1/2, 1):
+    # AP = 1/2 * 1/2 + 1/2 * 2/3 = 7/12; interpolated precision is 2/3 at every r in [0, 0.5].
+    labels = np.array([0, 1, 1, 0], dtype=bool)
+    assert average_precision(s, labels) == pytest.approx(7 / 12)
+    assert interpolated_ap(s, labels) == pytest.approx(2 / 3)
+    # Ranked 1 0 0 1, VOC-style 11 points on [0, 1]: r = 0..0.5 (6 points) see precision 1,
+    # r = 0.6..1 (5 points) see 1/2 -> (6 + 2.5) / 11. On [0, 0.5] (51 points): 1.
+    labels = np.array([1, 0, 0, 1], dtype=bool)
+    assert interpolated_ap(s, labels, n_points=11, max_recall=1.0) == pytest.approx(8.5 / 11)
+    assert interpolated_ap(s, labels) == 1.0
+    precision, recall, thresholds = precision_recall_curve(s, labels)
+    assert np.allclose(precision, [1, 1 / 2, 1 / 3, 1 / 2]) and np.allclose(recall, [0.5] * 3 + [1])
+    assert np.array_equal(thresholds, s)
+
+
+def test_ties_form_one_block() -> None:
+    # Three tied items holding one of two positives, then the other: blocks (P, R) =
+    # (1/3, 1/2), (2/4, 1) -> AP = 1/2 * 1/3 + 1/2 * 1/2 = 5/12, whatever the tied order.
+    s = np.array([0.5, 0.5, 0.5, 0.1])
+    for labels in ([1, 0, 0, 1], [0, 1, 0, 1], [0, 0, 1, 1]):
+        assert average_precision(s, np.array(labels)) == pytest.approx(5 / 12)
+    precision, recall, thresholds = precision_recall_curve(s, np.array([0, 0, 1, 1]))
+    assert np.allclose(precision, [1 / 3, 1 / 2]) and np.array_equal(thresholds, [0.5, 0.1])
+    assert np.allclose(recall, [0.5, 1.0])
+
+
+def test_no_positive_is_nan_and_bad_input_raises() -> None:
+    assert np.isnan(average_precision(np.ones(3), np.zeros(3, bool)))
+    assert np.isnan(interpolated_ap(np.ones(3), np.zeros(3, bool)))
+    with pytest.raises(ValueError, match="1-D of one length"):
+        average_precision(np.ones(3), np.ones(4, bool))
+    with pytest.raises(ValueError, match="1 scores are NaN or infinite"):
+        average_precision(np.array([0.1, np.nan]), np.array([True, False]))
+    with pytest.raises(ValueError, match="labels must be boolean"):
+        average_precision(np.ones(2), np.array([0, 2]))
+    with pytest.raises(ValueError, match="max_recall in"):
+        interpolated_ap(np.ones(2), np.ones(2, bool), max_recall=1.5)
+
+
+label_arrays = hnp.arrays(bool, st.integers(2, 200)).filter(lambda y: 0 < y.sum() < len(y))
+
+
+@settings(max_examples=60, deadline=None)
+@given(label_arrays, st.integers(0, 2**32 - 1))
+def test_perfect_ranking_scores_one(labels: np.ndarray, seed: int) -> None:
+    noise = np.random.default_rng(seed).random(len(labels))
+    scores = 2.0 * labels + noise  # every positive above every negative
+    assert average_precision(scores, labels) == 1.0
+    assert interpolated_ap(scores, labels) == 1.0
+
+
+@settings(max_examples=60, deadline=None)
+@given(label_arrays, st.integers(0, 2**32 - 1))
+def test_reversed_ranking_scores_at_most_the_positive_rate(labels: np.ndarray, seed: int) -> None:
+    # All-point AP: the k-th positive sits at rank N - P + k with precision k / (N - P + k),
+    # increasing in k up to P / N, so their mean is <= P / N. Interpolated AP: the best
+    # precision at any recall is the last one, P / N, so it equals the positive rate.
+    noise = np.random.default_rng(seed).random(len(labels))
+    scores = -2.0 * labels + noise
+    rate = labels.mean()
+    assert average_precision(scores, labels) <= rate + 1e-12
+    assert interpolated_ap(scores, labels) == pytest.approx(rate, abs=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(hnp.arrays(np.int64, st.integers(2, 100), elements=st.integers(-20, 20)), st.data())
+def test_monotone_rescaling_changes_nothing(raw: np.ndarray, data: st.DataObject) -> None:
+    labels = data.draw(hnp.arrays(bool, len(raw)))
+    scores = raw.astype(np.float64)
+    for f in (lambda x: 3 * x + 1, lambda x: x**3, lambda x: np.exp(x / 7)):
+        assert average_precision(f(scores), labels) == average_precision(scores, labels) or (
+            not labels.any()
+        )
+        assert interpolated_ap(f(scores), labels) == interpolated_ap(scores, labels) or (
+            not labels.any()
+        )
+    order = np.random.default_rng(0).permutation(len(raw))  # input order does not matter
+    same = average_precision(scores[order], labels[order]) == average_precision(scores, labels)
+    assert same or not labels.any()
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.floats(0.05, 0.5), st.integers(0, 2**32 - 1))
+def test_random_scores_concentrate_on_the_positive_rate(rate: float, seed: int) -> None:
+    # All-point AP of random scores over 4000 items: within 0.05 of the positive rate
+    # (measured: |AP - rate| <= 0.027 over 800 draws). Interpolated AP is biased upward
+    # (taking the best precision to the right), +0.01-0.02 on average, so it is not tested here.
+    rng = np.random.default_rng(seed)
+    labels = rng.random(4000) < rate
+    assert abs(average_precision(random_scores((4000,), rng), labels) - labels.mean()) < 0.05
+
+
+def test_random_scores_are_seeded() -> None:
+    a = random_scores((2, 3), np.random.default_rng(7))
+    assert a.shape == (2, 3) and (a >= 0).all() and (a < 1).all()
+    assert np.array_equal(a, random_scores((2, 3), np.random.default_rng(7)))
+
+
+# ----------------------------------------------------------------------------- cell level
+def hand_made() -> tuple[np.ndarray, CellTruth]:
+    """A 4 x 4 change map over an 8 x 8 truth (each pixel covers 2 x 2 cells).
+
+    Changed: the 4 cells under pixel (0, 0) and cell (7, 7) under pixel (3, 3). Map: pixel
+    (0, 0) 0.9, (1, 1) 0.7, (3, 3) 0.5, the rest 0.
+    """
+    change = np.zeros((4, 4))
+    change[0, 0], change[1, 1], change[3, 3] = 0.9, 0.7, 0.5
+    changed = np.zeros((8, 8), dtype=bool)
+    changed[:2, :2] = True
+    changed[7, 7] = True
+    occupied = changed.copy()
+    occupied[2:4, 2:4] = True  # the cells under pixel (1, 1)
+    return change, truth(changed, occupied)
+
+
+def test_resample_is_nearest_over_the_same_window() -> None:
+    # 4 -> 8: cell i reads pixel floor((i + 0.5) / 2) = i // 2; 8 -> 4: pixel 2i + 1.
+    image = np.arange(16.0).reshape(4, 4)
+    up = resample(image, 8)
+    assert np.array_equal(up, np.kron(image, np.ones((2, 2))))
+    assert np.array_equal(resample(up, 4), image)
+    assert np.array_equal(resample(np.arange(64.0).reshape(8, 8), 4)[0], [9, 11, 13, 15])
+
+
+def test_cell_level_hand_made() -> None:
+    change, t = hand_made()
+    # All 64 cells ranked: blocks 0.9 (4 changed), 0.7 (4 not), 0.5 (1 changed of 4), 0 (52
+    # not): (P, R) = (1, 4/5), (1/2, 4/5), (5/12, 1), (5/64, 1) -> AP = 4/5 + 1/5 * 5/12.
+    # Interpolated: recall 4/5 >= 0.5 is reached at precision 1 -> 1. Positive rate 5/64.
+    empty = truth(np.zeros((8, 8), bool))
+    rejected = truth(t.changed, registration=REJECTED)
+    maps = np.stack([change, change, change])
+    scores = cell_level(maps, [t, empty, rejected])
+    assert scores.ap[0] == pytest.approx(0.8 + 0.2 * 5 / 12) and scores.interp_ap[0] == 1.0
+    assert scores.positive_rate[0] == pytest.approx(5 / 64)
+    assert np.isnan(scores.ap[1:]).all() and np.isnan(scores.positive_rate[1:]).all()
+    assert (scores.images_scored, scores.images_without_change, scores.images_rejected) == (1, 1, 1)
+    assert scores.mean_ap == pytest.approx(0.8 + 0.2 * 5 / 12)
+    assert scores.mean_positive_rate == pytest.approx(5 / 64)
+    assert render(scores).startswith("cell mAP 0.883 (random 0.078), 51-point mAP 1.000 (random")
+    # Occupied cells only (9 of them): 0.9 (4 changed), 0.7 (4 not), 0.5 (cell (7, 7), changed)
+    # -> (1, 4/5), (1/2, 4/5), (5/9, 1) -> AP = 4/5 + 1/5 * 5/9; positive rate 5/9.
+    occ = cell_level(change[None], [t], cells="occupied")
+    assert occ.ap[0] == pytest.approx(0.8 + 0.2 * 5 / 9)
+    assert occ.mean_positive_rate == pytest.approx(5 / 9)
+    with pytest.raises(ValueError, match=r"change maps must be \[B=2, H, W\]"):
+        cell_level(change[None], [t, t])
+
+
+def test_cell_pr_curve_hand_made() -> None:
+    # One image, all cells: (P, R) = (1, 4/5), (1/2, 4/5), (5/12, 1), (5/64, 1) -> precision 1
+    # up to recall 4/5, then 5/12 (the first block reaching each recall).
+    change, t = hand_made()
+    precision, recall = cell_pr_curve(change[None], [t])
+    assert recall.tolist() == [0.0, 0.8, 0.8, 1.0]
+    assert precision == pytest.approx([1.0, 1.0, 5 / 12, 5 / 12])
+
+
+def test_cell_pr_curve_area_is_the_mean_ap() -> None:
+    """Regression: the report's cell-level PR figure pooled every image's cells into one
+    ranking, drawing curves flat near precision 0 beside a cell mAP of 0.22-0.27."""
+    change, t = hand_made()
+    # Image 2 has image 1's truth and 100x smaller scores: pooled, all of it ranks below.
+    maps = np.stack([change, change / 100, np.zeros_like(change)])
+    truths = [t, t, truth(np.zeros((8, 8), bool))]
+    for cells in ("all", "occupied"):
+        precision, recall = cell_pr_curve(maps, truths, cells=cells)
+        area = np.trapezoid(precision, recall)
+        assert area == pytest.approx(cell_level(maps, truths, cells=cells).mean_ap)
+        assert recall[0] == 0.0 and recall[-1] == 1.0 and (np.diff(recall) >= 0).all()
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), images=st.integers(1, 4))
+def test_cell_pr_curve_area_equals_mean_ap_on_random_input(seed: int, images: int) -> None:
+    rng = np.random.default_rng(seed)
+    truths = [truth(rng.random((8, 8)) < 0.2, rng.random((8, 8)) < 0.6) for _ in range(images)]
+    maps = rng.integers(0, 4, (images, 4, 4)).astype(float)  # ties across blocks
+    for cells in ("all", "occupied"):
+        mean_ap = cell_level(maps, truths, cells=cells).mean_ap
+        precision, recall = cell_pr_curve(maps, truths, cells=cells)
+        if np.isnan(mean_ap):
+            assert len(recall) == 0
+        else:
+            assert np.trapezoid(precision, recall) == pytest.approx(mean_ap)
+
+
+# ----------------------------------------------------------------------------- region level
+def region_truth() -> CellTruth:
+    # 8 x 8 cells under a 4 x 4 image. Occupied: the 16 cells of rows/cols 0-3 (8 changed:
+    # rows 0-1) and 10 cells of rows/cols 4-7 (1 changed).
+    occupied = np.zeros((8, 8), dtype=bool)
+    occupied[:4, :4] = True
+    occupied[4:7, 4:7] = True
+    occupied[7, 4] = True
+    changed = np.zeros((8, 8), dtype=bool)
+    changed[:2, :4] = True
+    changed[5, 5] = True
+    return truth(changed, occupied)
+
+
+WINDOWS = np.array([[0, 0, 2, 2], [2, 2, 2, 2], [0, 2, 2, 2]])  # pixels: (top, left, h, w)
+
+
+def test_window_cells_and_ratios_hand_made() -> None:
+    # Pixel rows 1-2 of a 4-row image are cells 2-5 of 8 (cell i sits on pixel i // 2).
+    assert window_cells(np.array([[1, 0, 2, 4]]), (4, 4), 8).tolist() == [[2, 6, 0, 8]]
+    t = region_truth()
+    # keep: window 1 = cells 0-3 x 0-3: 8 / 16; window 2 = cells 4-7 x 4-7: 1 / 10; window 3
+    # = cells 0-3 x 4-7: nothing occupied -> 0. erase: the complements, of 9 changed / 26:
+    # 1 / 10, 8 / 16, 9 / 26.
+    keep = region_ratios([t], WINDOWS, "keep", 4)
+    assert np.allclose(keep, [[0.5, 0.1, 0.0]])
+    assert np.allclose(region_ratios([t], WINDOWS, "erase", (4, 4)), [[0.1, 0.5, 9 / 26]])
+    sweep = sweep_cr([t], (5.0, 30.0, 60.0), WINDOWS, "keep", 4)
+    assert [v[0].tolist() for v in sweep.values()] == [
+        [True, True, False],
+        [True, False, False],
+        [False, False, False],
+    ]
+    with pytest.raises(ValueError, match="unknown mask mode 'blur'"):
+        region_ratios([t], WINDOWS, "blur", 4)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"windows must be \[B=1, M, 4\]"):
+        region_ratios([t], WINDOWS[:, :3], "keep", 4)
+
+
+def test_region_level_hand_made() -> None:
+    # Keep mode, CR 30 %: only window 1 of each image is changed. Pooled ranking over the 6
+    # windows: 0.9 (changed), 0.8, 0.5, 0.3, 0.2, 0.1 (changed) -> AP = 1/2 * 1 + 1/2 * 2/6.
+    t = region_truth()
+    scores = np.array([[0.9, 0.2, 0.5], [0.1, 0.8, 0.3]])
+    result = region_level(scores, WINDOWS, "keep", 4, [t, t])
+    assert result.ap == pytest.approx(0.5 + 0.5 / 3) and result.positive_rate == pytest.approx(
+        1 / 3
+    )
+    assert (result.windows, result.positives, result.windows_rejected) == (6, 2, 0)
+    assert render(result).startswith("region AP 0.667 (random 0.333)")
+    # A rejected image leaves the pool: then window 1 of image 1 ranks first -> AP 1.
+    alone = region_level(scores, WINDOWS, "keep", 4, [t, truth(t.changed, registration=REJECTED)])
+    assert alone.ap == 1.0 and (alone.windows, alone.windows_rejected) == (3, 3)
+    with pytest.raises(ValueError, match=r"window scores must be \[B=2, M\]"):
+        region_level(scores[0], WINDOWS, "keep", 4, [t, t])
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    hnp.arrays(bool, (12, 12)),
+    hnp.arrays(bool, (12, 12)),
+    hnp.arrays(np.int64, (5, 4), elements=st.integers(0, 6)),
+    st.sampled_from(["keep", "erase"]),
+)
+def test_region_ratios_equal_brute_force(
+    changed: np.ndarray, extra: np.ndarray, raw: np.ndarray, mode: str
+) -> None:
+    # Reference: rasterise each window in the 6 x 6 image, resample the mask to the 12 x 12
+    # truth grid (nearest, as change maps are), count cells.
+    windows = np.c_[raw[:, :2], raw[:, 2:] + 1]
+    t = truth(changed, changed | extra)
+    got = region_ratios([t], windows, mode, 6)  # type: ignore[arg-type]
+    for m, (top, left, h, w) in enumerate(windows):
+        mask = np.zeros((6, 6), bool)
+        mask[top : top + h, left : left + w] = True
+        region = resample(mask, 12) if mode == "keep" else ~resample(mask, 12)
+        occupied = (t.occupied & region).sum()
+        expected = (t.changed & region).sum() / occupied if occupied else 0.0
+        assert got[0, m] == pytest.approx(expected)
+
+
+# ----------------------------------------------------------------------------- point level
+def test_point_level_hand_made() -> None:
+    # 4 x 4 image of 1 m cells (row = floor(2 - x), col = floor(2 - y)), identity pose. Points:
+    # cells (0, 0) changed, (1, 1) changed, (2, 2) static, (3, 3) static; one above the band
+    # and one outside the window (ignored). Map: (0, 0) 0.9, (1, 1) 0.1, (2, 2) 0.8.
+    bev = BEVConfig(size=4, resolution_m=1.0)
+    points = np.array(
+        [[1.5, 1.5, 1], [0.5, 0.5, 1], [-0.5, -0.5, 1], [-1.5, -1.5, 1], [0.5, 0.5, 3], [10, 0, 1]],
+        np.float32,
+    )
+    scan = Scan(np.c_[points, np.zeros(6, np.float32)], np.eye(4), 0, "s")
+    labels = np.array([True, True, False, False, True, True])
+    change = np.zeros((1, 4, 4))
+    change[0, 0, 0], change[0, 1, 1], change[0, 2, 2] = 0.9, 0.1, 0.8
+    # Threshold 0.5 flags (0, 0) and (2, 2), 2 of the 4 occupied cells: changed found 1/2,
+    # static kept 1/2.
+    result = point_level(change, [scan], [labels], bev, threshold=0.5)
+    assert (result.changed_found, result.static_kept) == (0.5, 0.5)
+    assert (result.changed_points, result.static_points) == (2, 2)
+    assert result.flagged_fraction == 2 / 4
+    assert render(result).startswith(
+        "changed points found 0.500 (random 0.500), static points kept 0.500"
+    )
+    # Only occupied cells are flagged: (1, 2) scores highest but holds no point.
+    change[0, 1, 2] = 1.0
+    assert point_level(change, [scan], [labels], bev, threshold=0.5).flagged_fraction == 2 / 4
+    # Flag as many cells as a truth with 1 changed of 4 occupied: the top occupied one, (0, 0).
+    top = point_level(change, [scan], [labels], bev, flag_rates=[1 / 4])
+    assert (top.changed_found, top.static_kept, top.thresholds[0]) == (0.5, 1.0, 0.9)
+    # Ties: an all-zero map flags the lowest occupied pixel indices first: (0, 0), (1, 1).
+    tied = point_level(np.zeros((1, 4, 4)), [scan], [labels], bev, flag_rates=[2 / 4])
+    assert tied.changed_found == 1.0 and tied.static_kept == 1.0
+    with pytest.raises(ValueError, match="exactly one of threshold and flag_rates"):
+        point_level(change, [scan], [labels], bev)
+    with pytest.raises(ValueError, match=r"scan 0: \(2,\) labels for 6 points"):
+        point_level(change, [scan], [labels[:2]], bev, threshold=0.5)
+
+
+def test_truth_flag_rates() -> None:
+    changed = np.zeros((8, 8), dtype=bool)
+    changed[0, :4] = True
+    occupied = np.zeros((8, 8), dtype=bool)
+    occupied[:2] = True  # 16 occupied cells, 4 of them changed
+    assert truth_flag_rates([truth(changed, occupied)]).tolist() == [4 / 16]
+    assert truth_flag_rates([truth(changed), truth(~changed)]).tolist() == [1.0, 1.0]
+
+
+# ----------------------------------------------------------------------------- agreement, oracle
+def test_agreement_hand_made() -> None:
+    # Data flags cells a, b, c; exact d, b, c: TP 2, FP 1, FN 1 -> precision = recall = 2/3,
+    # IoU 2/4, F1 4/6. Occupied (either): a, b, c, d + 4 more = 8 -> exact rate 3/8.
+    data, exact, occupied = (np.zeros((4, 4), bool) for _ in range(3))
+    data[0, 0] = data[0, 1] = data[0, 2] = True
+    exact[0, 1] = exact[0, 2] = exact[0, 3] = True
+    occupied[:2] = True
+    d, e = truth(data, occupied), truth(exact, occupied, source="exact")
+    rejected = truth(data, occupied, registration=REJECTED)
+    result = agreement([d, rejected], [e, e])
+    assert result["precision"] == pytest.approx(2 / 3) and result["recall"] == pytest.approx(2 / 3)
+    assert result["iou"] == pytest.approx(0.5) and result["f1"] == pytest.approx(2 / 3)
+    # Random flags at the data rate 3/8 against an exact rate 3/8: F1 = 2pq / (p + q) = 3/8.
+    assert result["chance_precision"] == pytest.approx(3 / 8)
+    assert result["chance_f1"] == pytest.approx(3 / 8)
+    assert (result["images"], result["images_rejected"]) == (1, 1)
+    with pytest.raises(ValueError, match="2 data truths but 1 exact truths"):
+        agreement([d, d], [e])
+
+
+heights = hnp.arrays(
+    np.float32,
+    (10, 10),
+    elements=st.sampled_from([float(np.float32(v)) for v in (0.0, 0.15, 0.4, 0.6, 1.0)]),
+)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    heights, heights, hnp.arrays(bool, (10, 10)), st.integers(0, 2), st.sampled_from([8.0, 20.0])
+)
+def test_oracle_reproduces_data_labels(
+    live: np.ndarray, mapped: np.ndarray, seen: np.ndarray, tol: int, th: float
+) -> None:
+    # The oracle is the truth's own height difference: thresholding it gives back the labels,
+    # so ranking by it scores AP 1 against them.
+    occ_l, occ_m = live > 0, mapped > 0
+    labels = changed_cells(live, mapped, occ_l, occ_m, th, tol, seen | occ_l, ~seen | occ_m)
+    t = CellTruth(
+        changed=labels, live_height=live, map_height=mapped, live_occupied=occ_l,
+        map_occupied=occ_m, live_seen=seen | occ_l, map_seen=~seen | occ_m, cell_m=0.3,
+        source="data", th_percent=th, tolerance_cells=tol, scan_index=0, stamp=0,
+        registration=None, T_world_sensor=np.eye(4),
+    )  # fmt: skip
+    oracle = oracle_scores(t)
+    assert oracle.shape == (10, 10) and oracle.dtype == np.float32
+    assert np.array_equal(oracle > np.float32(th / 100), labels)
+    if labels.any():
+        assert cell_level(oracle[None], [t]).ap[0] == 1.0
+
+
+class TestChangeSides:
+    """Added changes are ranked among live-occupied cells, removed ones among live-empty cells."""
+
+    def _truth(self) -> CellTruth:
+        live = np.zeros((4, 4), bool)
+        live[0, :] = True  # the live scan occupies row 0
+        mapped = np.zeros((4, 4), bool)
+        mapped[3, 3] = True  # the map had an object at (3, 3), gone now
+        changed = np.zeros((4, 4), bool)
+        changed[0, 1] = True  # added: a live point of a new object
+        changed[3, 3] = True  # removed
+        return truth(changed, live, map_occupied=mapped)
+
+    def test_scored_cells_per_side(self) -> None:
+        from toolkit.score.metrics import scored_cells
+
+        t = self._truth()
+        ranked, pos = scored_cells(t, "occupied", "added")
+        assert ranked.sum() == 4 and pos.sum() == 1 and pos[0, 1]
+        ranked, pos = scored_cells(t, "occupied", "removed")
+        assert ranked.sum() == 12 and pos.sum() == 1 and pos[3, 3]
+        ranked, pos = scored_cells(t, "occupied", "all")
+        assert ranked.sum() == 5 and pos.sum() == 2
+        with pytest.raises(ValueError, match="change side"):
+            scored_cells(t, "occupied", "moved")  # type: ignore[arg-type]
+
+    def test_removed_side_rewards_only_the_removed_cell(self) -> None:
+        t = self._truth()
+        m = np.zeros((1, 4, 4))
+        m[0, 3, 3] = 1.0  # finds the removed object only
+        assert cell_level(m, [t], side="removed").ap[0] == 1.0
+        # added side: one positive among 4 live cells, all tied at 0 -> AP = positive rate
+        assert cell_level(m, [t], side="added").ap[0] == pytest.approx(0.25)
+        assert cell_level(m, [t], side="added").positive_rate[0] == pytest.approx(0.25)

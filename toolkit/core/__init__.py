@@ -1,0 +1,1 @@
+"""Plumbing every stage uses: configuration, typed errors, atomic files, run folders, rigid transforms, worker pools."""

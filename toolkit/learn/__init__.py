@@ -1,0 +1,1 @@
+"""Training infrastructure shared by both localizers: the trainer, checkpoints, augmentation, input records, splits."""

@@ -1,0 +1,105 @@
+"""Training augmentation shared by both localizers: diagnosis-style masks and small shifts.
+
+Why masks: diagnosis queries a localizer with masked images, and a localizer never trained on
+them fails on *every* masked query, so its failures say nothing about change (seed 001 relies
+on the DCN's robustness to erasing). Why only small shifts and rotations: the BEV images are
+heading-aligned and ego-centric; flips or large rotations would break that frame.
+
+Random parameters are drawn for the *global* batch from the epoch's generator and then sliced
+per rank, so one process and N ``torchrun`` processes augment the same samples identically.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import kornia
+import torch
+
+from toolkit.core.config import FieldError, check_fields, param
+from toolkit.image.masks import MASK_MODES, MaskMode, window_masks
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    mask_probability: float = param(0.6, "chance that a training image is masked", "[0, 1]")
+    mask_sides: tuple[int, ...] = param(
+        (32, 50, 64, 100), "window sides [px] to mask with (the diagnosis' own sizes)", ">= 1"
+    )
+    mask_modes: tuple[str, ...] = param(MASK_MODES, "mask modes to train with: keep, erase")
+    shift_px: float = param(3.0, "largest random translation [px] (lateral offsets)", ">= 0")
+    rotate_deg: float = param(3.0, "largest random rotation [deg] (heading jitter)", "[0, 180]")
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        bad = [m for m in self.mask_modes if m not in MASK_MODES]
+        if bad:
+            raise ValueError(f"unknown mask mode(s) {bad}; use {MASK_MODES}")
+        if not self.mask_sides:
+            raise FieldError("AugmentConfig", "mask_sides", "needs at least one window side")
+
+
+@dataclass(frozen=True)
+class AugmentParams:
+    """Per-sample random draws (CPU tensors, first dimension = samples)."""
+
+    masked: torch.Tensor  # bool [n]
+    erase: torch.Tensor  # bool [n]
+    windows: torch.Tensor  # int64 [n, 4]
+    shift: torch.Tensor  # float32 [n, 2] (dx, dy) pixels
+    angle: torch.Tensor  # float32 [n] degrees
+
+    def __getitem__(self, index: slice | torch.Tensor) -> AugmentParams:
+        return AugmentParams(
+            self.masked[index],
+            self.erase[index],
+            self.windows[index],
+            self.shift[index],
+            self.angle[index],
+        )
+
+
+def draw(
+    config: AugmentConfig, n: int, height: int, width: int, generator: torch.Generator
+) -> AugmentParams:
+    """Draw augmentation parameters for ``n`` samples of ``height x width`` images."""
+    sides = torch.tensor(config.mask_sides, dtype=torch.int64)
+    side = sides[torch.randint(0, len(sides), (n,), generator=generator)].clamp(
+        max=min(height, width)
+    )
+    top = (torch.rand(n, generator=generator) * (height - side + 1)).long()
+    left = (torch.rand(n, generator=generator) * (width - side + 1)).long()
+    modes: tuple[MaskMode, ...] = tuple(config.mask_modes)  # type: ignore[arg-type]
+    erase_of_mode = torch.tensor([m == "erase" for m in modes])
+    erase = erase_of_mode[torch.randint(0, len(modes), (n,), generator=generator)]
+    masked = torch.rand(n, generator=generator) < config.mask_probability
+    shift = (torch.rand(n, 2, generator=generator) * 2 - 1) * config.shift_px
+    angle = (torch.rand(n, generator=generator) * 2 - 1) * config.rotate_deg
+    return AugmentParams(masked, erase, torch.stack([top, left, side, side], 1), shift, angle)
+
+
+def apply(images: torch.Tensor, params: AugmentParams) -> torch.Tensor:
+    """Shift/rotate (kornia, about the image centre = the sensor) then mask ``[B, C, H, W]``."""
+    b, _, h, w = images.shape
+    if b == 0:
+        return images
+    out = images
+    if params.shift.abs().max() > 0 or params.angle.abs().max() > 0:
+        center = torch.tensor([[(w - 1) / 2, (h - 1) / 2]]).repeat(b, 1)
+        matrix = kornia.geometry.transform.get_rotation_matrix2d(
+            center, params.angle.float(), torch.ones(b, 2)
+        )
+        matrix[:, :, 2] += params.shift.float()
+        out = kornia.geometry.transform.warp_affine(
+            images, matrix.to(images.device, images.dtype), (h, w), mode="nearest"
+        )
+    inside = window_masks(params.windows, h, w, images.device)
+    keep = torch.where(params.erase.to(images.device)[:, None, None], ~inside, inside)
+    keep |= ~params.masked.to(images.device)[:, None, None]
+    return out * keep[:, None].to(out.dtype)
+
+
+def scaled_sides(sides_at_256: tuple[int, ...], size: int) -> tuple[int, ...]:
+    """Window sides given at the papers' 256 px, rescaled to a ``size`` px image."""
+    return tuple(max(1, math.floor(s * size / 256 + 0.5)) for s in sides_at_256)

@@ -1,0 +1,1 @@
+"""Scoring change maps: average precision at the cell, region and point level, and bootstrap intervals."""

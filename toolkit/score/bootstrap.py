@@ -1,0 +1,133 @@
+"""Paired bootstrap intervals over images, for ratios of detection scores.
+
+A change map's score is a mean over images (cell mAP) or a pool over the windows of images
+(region AP), and the images of one season pair differ a lot (some hold no change near the
+sensor, some a whole car park), so a ratio such as ``mAP / random`` means little without its
+spread. Both scores of a ratio are recomputed on the *same* resampled images (paired), so what
+the interval measures is how much the comparison, not each score, depends on which images
+were drawn. Percentile intervals, a seeded generator: the same inputs give the same interval.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from toolkit.score.metrics import average_precision
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A statistic on all images and its bootstrap percentile interval."""
+
+    value: float
+    low: float
+    high: float
+    resamples: int
+
+    def __str__(self) -> str:
+        return format_interval(self.to_dict())
+
+    def to_dict(self) -> dict[str, float]:
+        return {"value": self.value, "low": self.low, "high": self.high}
+
+
+def format_interval(d: Mapping[str, float] | None) -> str:
+    """``value [low, high]`` of an :meth:`Interval.to_dict`, or ``n/a`` for none or NaN."""
+    if not d or not np.isfinite(d.get("value", np.nan)):
+        return "n/a"
+    return f"{d['value']:.2f} [{d['low']:.2f}, {d['high']:.2f}]"
+
+
+def paired_bootstrap(
+    statistic: Callable[[np.ndarray], float],
+    n_images: int,
+    *,
+    resamples: int = 1000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> Interval:
+    """``statistic(image indices)`` on all images and on ``resamples`` resamples of them.
+
+    Args:
+        statistic: maps int64 ``[n_images]`` indices (drawn with replacement) to a float; NaN
+            results (a resample without any positive) are left out of the interval.
+        n_images: how many images there are.
+    Returns:
+        :class:`Interval` (NaN bounds when fewer than 10 resamples gave a number).
+    """
+    if n_images < 1 or resamples < 1 or not 0.0 < confidence < 1.0:
+        raise ValueError(
+            f"need n_images >= 1, resamples >= 1, confidence in (0, 1); got "
+            f"{n_images}, {resamples}, {confidence}"
+        )
+    rng = np.random.default_rng(seed)
+    value = float(statistic(np.arange(n_images)))
+    draws = np.array(
+        [statistic(rng.integers(0, n_images, n_images)) for _ in range(resamples)], dtype=float
+    )
+    draws = draws[np.isfinite(draws)]
+    if len(draws) < 10:
+        return Interval(value, float("nan"), float("nan"), len(draws))
+    tail = 50.0 * (1.0 - confidence)
+    low, high = np.percentile(draws, [tail, 100.0 - tail])
+    return Interval(value, float(low), float(high), len(draws))
+
+
+def ratio_of_means(
+    numerator: np.ndarray, denominator: np.ndarray, *, resamples: int = 1000, seed: int = 0
+) -> Interval:
+    """``mean(numerator) / mean(denominator)`` over the images where both are finite.
+
+    Cell level: per-image AP of a method over per-image AP of a baseline (or over the
+    per-image positive rate, the random baseline's expected AP).
+    """
+    a, b = np.asarray(numerator, float), np.asarray(denominator, float)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"numerator and denominator must be [B], got {a.shape}, {b.shape}")
+    keep = np.isfinite(a) & np.isfinite(b)
+    a, b = a[keep], b[keep]
+    if not len(a):
+        return Interval(float("nan"), float("nan"), float("nan"), 0)
+
+    def stat(idx: np.ndarray) -> float:
+        den = b[idx].mean()
+        return float(a[idx].mean() / den) if den > 0 else float("nan")
+
+    return paired_bootstrap(stat, len(a), resamples=resamples, seed=seed)
+
+
+def pooled_ap_ratio(
+    scores: np.ndarray,
+    labels: np.ndarray,
+    reference: np.ndarray | None = None,
+    use: np.ndarray | None = None,
+    *,
+    resamples: int = 1000,
+    seed: int = 0,
+) -> Interval:
+    """AP of ``scores`` pooled over the windows of the images, over the reference's AP.
+
+    Region level: ``scores``, ``labels`` (and ``reference`` scores, and ``use``) ``[B, M]``;
+    the reference defaults to random scores, whose expected AP is the positive rate.
+    """
+    s, y = np.asarray(scores, float), np.asarray(labels, bool)
+    if s.shape != y.shape or s.ndim != 2:
+        raise ValueError(f"scores and labels must be [B, M] alike, got {s.shape}, {y.shape}")
+    r = None if reference is None else np.asarray(reference, float)
+    if r is not None and r.shape != s.shape:
+        raise ValueError(f"reference {r.shape} differs from scores {s.shape}")
+    u = np.ones_like(y) if use is None else np.asarray(use, bool)
+
+    def stat(idx: np.ndarray) -> float:
+        keep = u[idx]
+        yy = y[idx][keep]
+        if not yy.any():
+            return float("nan")
+        ap = average_precision(s[idx][keep], yy)
+        den = yy.mean() if r is None else average_precision(r[idx][keep], yy)
+        return float(ap / den) if den > 0 else float("nan")
+
+    return paired_bootstrap(stat, len(s), resamples=resamples, seed=seed)
