@@ -1,7 +1,9 @@
 """Training the ConLocGAN-style descriptor (seed 002, III-B) on the map session.
 
 ``train_descriptor(stacks, run_dir, config)`` is what ``mapdiag train-descriptor`` and the
-notebooks call. Per step (:meth:`DescriptorTraining.step`):
+notebooks call (its configuration and presets: :mod:`retrieval.train_config`; the splits,
+pairs and pair augmentation: :mod:`retrieval.training_data`; the validation metric:
+:mod:`retrieval.validation`). Per step (:meth:`DescriptorTraining.step`):
 
 1. gather this rank's share of a global batch of training images and their candidate matches
    (:mod:`retrieval.pairs`; one random candidate per image and epoch) from the stack;
@@ -25,45 +27,42 @@ the validation split against the training images; query sessions are never used.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 
-from retrieval.descriptor import DescriptorConfig, build_descriptor, build_discriminator
+from retrieval.descriptor import build_descriptor, build_discriminator
 from retrieval.embed import DESCRIPTOR_KIND, embed_stack
-from retrieval.evaluate import Exclusion, recall_at_n
 from retrieval.losses import (
-    LossConfig,
     contrastive_loss,
     descriptor_loss,
     discriminator_loss,
     generator_adversarial_loss,
     total_generator_loss,
 )
-from retrieval.pairs import PairConfig, Pairs, database_indices, mine_pairs
-from toolkit.core.config import check_fields, from_dict, param, to_dict
-from toolkit.core.errors import ConfigError, DatasetError
+from retrieval.train_config import PRESETS, DescriptorTrainConfig, descriptor_config
+from retrieval.training_data import DescriptorData, pair_augmentation
+from retrieval.validation import recall_at_1
+from toolkit.core.config import to_dict
+from toolkit.core.errors import ConfigError
 from toolkit.core.runfolder import Overwrite
 from toolkit.image.preprocess import PreprocessResult, open_stacks
 from toolkit.image.stacks import ImageStack
 from toolkit.learn import augment
-from toolkit.learn.augment import AugmentConfig, AugmentParams
+from toolkit.learn.augment import AugmentParams
 from toolkit.learn.inputs import stack_inputs
-from toolkit.learn.splits import SplitConfig, Splits, map_splits
 from toolkit.learn.training import (
     Dist,
     FitResult,
     RunningMean,
-    TrainConfig,
     epoch_batches,
     epoch_generator,
     fit,
@@ -73,184 +72,23 @@ from toolkit.learn.training import (
     split_runtime,
 )
 
+__all__ = [  # the configuration and the data live in their own modules; still importable here
+    "PRESETS",
+    "SELECT_METRIC",
+    "DescriptorData",
+    "DescriptorFit",
+    "DescriptorTrainConfig",
+    "DescriptorTraining",
+    "checkpoint_header",
+    "descriptor_config",
+    "pair_augmentation",
+    "recall_at_1",
+    "train_descriptor",
+]
+
 log = logging.getLogger(__name__)
 
 SELECT_METRIC = "val_recall1"
-
-
-@dataclass(frozen=True)
-class DescriptorTrainConfig:
-    model: DescriptorConfig = field(default_factory=DescriptorConfig)
-    loss: LossConfig = field(default_factory=LossConfig)
-    pairs: PairConfig = field(default_factory=PairConfig)
-    augment: AugmentConfig = field(default_factory=AugmentConfig)
-    split: SplitConfig = field(default_factory=SplitConfig)
-    train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=20, batch_size=32))
-    optimizer: Literal["adam", "sgd"] = param(
-        "adam", "optimizer of G and D: adam (seed 002 IV-A) or plain sgd (no momentum)"
-    )
-    lr: float = param(2e-5, "learning rate of G and D (seed 002 IV-A: Adam at 2e-5)", "> 0")
-    lr_step_epochs: int = param(25, "multiply the learning rate by lr_gamma every N epochs", ">= 1")
-    lr_gamma: float = param(0.5, "learning-rate factor per step (seed 002: halved)", "(0, 1]")
-    betas: tuple[float, float] = param((0.9, 0.999), "Adam betas", "[0, 1)")
-    val_radius_m: float = param(
-        5.0, "validation: a retrieval within this distance [m] is right", "> 0"
-    )
-    database_spacing_m: float = param(
-        0.0, "validation database: training images every N m of path (0 = all)", ">= 0"
-    )
-    embed_batch_size: int = param(
-        64, "images per forward pass when embedding for validation", ">= 1"
-    )
-    val_other_traversals: bool = param(
-        True, "validation retrieves from the other traversals only (as test queries must)"
-    )
-    pair_masks: Literal["one", "both"] = param(
-        "one",
-        "masks per pair: one (at most one member masked: a masked query against an unmasked "
-        "database image, as diagnosis asks) or both (independent masks)",
-    )
-
-    def __post_init__(self) -> None:
-        check_fields(self)
-        if not self.lr > 0 or self.lr_step_epochs < 1 or not 0 < self.lr_gamma <= 1:
-            raise ValueError("lr must be > 0, lr_step_epochs >= 1 and lr_gamma in (0, 1]")
-        if not self.val_radius_m > 0:
-            raise ValueError(f"val_radius_m must be positive, got {self.val_radius_m}")
-
-
-#: Named presets (nested overrides of the defaults). ``paper``: seed 002's choices (VGG16, the
-#: raw-cosine ratio anchored on originals only, every other sample a negative, loss weights
-#: 0.1, d_lambda 0.5 m); ``self`` / ``self+desc``: the loss ablations; ``cpu``: the default network at
-#: 5x the paper's learning rate, which converges in the few epochs a CPU affords (on the tiny
-#: world 1e-3 collapsed every descriptor onto one direction within two steps).
-PRESETS: dict[str, dict[str, Any]] = {
-    "default": {},
-    "cpu": {"lr": 1e-4, "lr_step_epochs": 10},
-    "paper": {
-        "model": {"backbone": "vgg16"},
-        "loss": {
-            "contrastive": "paper",
-            "symmetric": False,
-            "negative_exclusion_m": 0.0,
-            "lambda_adv": 0.1,
-            "lambda_desc": 0.1,
-        },
-        "pairs": {"d_lambda_m": 0.5},
-    },
-    "self": {"loss": {"losses": "self"}},
-    "self+desc": {"loss": {"losses": "self+desc"}},
-}
-
-
-def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
-def descriptor_config(preset: str = "default", **overrides: Any) -> DescriptorTrainConfig:
-    """The preset ``preset`` with nested ``overrides`` (e.g. ``loss={"losses": "self"}``)."""
-    if preset not in PRESETS:
-        raise ConfigError(f"unknown descriptor preset {preset!r}; choose from {sorted(PRESETS)}")
-    base = to_dict(DescriptorTrainConfig())
-    return from_dict(DescriptorTrainConfig, _merge(_merge(base, PRESETS[preset]), overrides))
-
-
-@dataclass
-class DescriptorData:
-    """The map session's image stack, its splits and the mined training pairs."""
-
-    stack: ImageStack
-    splits: Splits
-    pairs: Pairs  # ids are stack indices of the training split
-    database: np.ndarray  # int64 stack indices: the validation database (training images)
-
-    @classmethod
-    def from_stack(cls, stack: ImageStack, config: DescriptorTrainConfig) -> DescriptorData:
-        splits = map_splits(stack.traversals, np.ones(len(stack), dtype=bool), config.split)
-        train = splits.train
-        pairs = mine_pairs(
-            stack.xy[train], stack.yaws[train], stack.traversals[train], config.pairs, ids=train
-        )
-        if len(pairs) < config.train.batch_size:
-            raise DatasetError(
-                f"{stack.path}: only {len(pairs)} of {len(train)} training images have a "
-                f"candidate match within {config.pairs.d_lambda_m} m in another traversal, "
-                f"fewer than one batch of {config.train.batch_size} (raise pairs.d_lambda_m, "
-                "lower the batch size, or add traversals)"
-            )
-        db = train[
-            database_indices(stack.xy[train], config.database_spacing_m, stack.traversals[train])
-        ]
-        return cls(stack, splits, pairs, db)
-
-
-def recall_at_1(
-    query_z: np.ndarray,
-    query_xy: np.ndarray,
-    db_z: np.ndarray,
-    db_xy: np.ndarray,
-    radius_m: float,
-    query_groups: np.ndarray | None = None,
-    db_groups: np.ndarray | None = None,
-    chunk: int = 1024,
-) -> tuple[float, int]:
-    """Recall@1 of L1 nearest-neighbour retrieval (seed 002 IV-A: L1 distance).
-
-    Protocol (:func:`retrieval.evaluate.recall_at_n`): a query is right when its nearest
-    database descriptor was taken within ``radius_m`` of it; queries with no database image
-    within ``radius_m`` are left out of the denominator; with groups (e.g. traversals),
-    database images of the query's own group are left out entirely. Returns
-    ``(recall, counted queries)``.
-
-    Args:
-        query_z, db_z: float ``[Q x D]``, ``[N x D]`` descriptors.
-        query_xy, db_xy: float ``[Q x 2]``, ``[N x 2]`` positions [m].
-        query_groups, db_groups: int ``[Q]``, ``[N]`` or None (no exclusion).
-    """
-    if len(db_z) == 0:
-        raise DatasetError("recall@1: the database is empty")
-    if (query_groups is None) != (db_groups is None):
-        raise ValueError("give both query_groups and db_groups, or neither")
-    exclusion = Exclusion()
-    if query_groups is not None and db_groups is not None:
-        exclusion = Exclusion.same_traversal(query_groups, db_groups)
-    qz, dz = torch.from_numpy(np.asarray(query_z)), torch.from_numpy(np.asarray(db_z))
-    nearest = []
-    for s in range(0, len(qz), chunk):
-        d = torch.cdist(qz[s : s + chunk], dz, p=1)
-        rows = np.arange(s, s + len(d))
-        items = np.broadcast_to(np.arange(len(dz)), d.shape)
-        d = d.masked_fill(torch.from_numpy(exclusion.excluded(rows, items)), torch.inf)
-        best = d.argmin(dim=1)
-        nearest.append(torch.where(torch.isinf(d.min(dim=1).values), -1, best).numpy())
-    retrieved = np.concatenate(nearest or [np.zeros(0, dtype=np.int64)])[:, None]
-    result = recall_at_n(
-        query_xy, retrieved, db_xy, radii_m=(radius_m,), n_max=1, exclusion=exclusion
-    )
-    counted = result.protocol.queries - result.protocol.without_positive[0]
-    return (result.at(radius_m, 1) if counted else 0.0), counted
-
-
-def pair_augmentation(
-    config: DescriptorTrainConfig, n: int, height: int, width: int, generator: torch.Generator
-) -> tuple[AugmentParams, AugmentParams]:
-    """Augmentation of ``n`` pairs (originals, candidates), drawn for the global batch.
-
-    Both members always get their own small shift and rotation. With ``pair_masks = one`` a
-    candidate is masked only when its original is not, so every masked view is matched
-    against an unmasked one, as a masked diagnosis query is against the map's database; two
-    independent windows (a 32 px keep window against an erased other view) often leave a
-    pair nothing in common. Tiny world, ``cpu`` preset, 8 epochs: ``one`` reached
-    ``L_self`` 3.12 and held-out recall@1 (5 m) 0.87, ``both`` 3.70 and 0.67.
-    """
-    orig = augment.draw(config.augment, n, height, width, generator)
-    cand = augment.draw(config.augment, n, height, width, generator)
-    if config.pair_masks == "one":
-        cand = dataclasses.replace(cand, masked=cand.masked & ~orig.masked)
-    return orig, cand
 
 
 @contextmanager

@@ -1,4 +1,4 @@
-"""Descriptor training: the GAN step, resume, 1 vs 2 processes, loading, retrieval, the CLI.
+"""Descriptor training: the GAN step, resume, 1 vs 2 processes, loading, the CLI.
 
 Run as a script (``torchrun ... test_train_descriptor.py STACK RUN``) it is the worker of the
 two-process test.
@@ -25,39 +25,14 @@ from retrieval.train import (  # noqa: E402
     DescriptorData,
     DescriptorTrainConfig,
     DescriptorTraining,
-    descriptor_config,
-    pair_augmentation,
-    recall_at_1,
     train_descriptor,
 )
-from toolkit.core.errors import ConfigError, DatasetError  # noqa: E402
+from tests.fixtures.descriptor import tiny_config  # noqa: E402
+from toolkit.core.errors import ConfigError  # noqa: E402
 from toolkit.image.stacks import ImageStack  # noqa: E402
 from toolkit.learn import augment  # noqa: E402
 from toolkit.learn.checkpoint import load_checkpoint, read_header  # noqa: E402
 from toolkit.learn.training import Dist, epoch_generator  # noqa: E402
-
-
-def tiny_config(**overrides: Any) -> DescriptorTrainConfig:
-    """A seconds-sized run: 32 px images, 8-channel G, batch 8, one thread."""
-    base: dict[str, Any] = {
-        "train": {"epochs": 1, "batch_size": 8, "device": "cpu", "threads": 1},
-        "model": {"width": 8, "dim": 32, "disc_width": 8},
-        "augment": {"mask_sides": [8, 16]},
-        "lr": 1e-3,
-    }
-    for key, value in overrides.items():
-        base[key] = {**base[key], **value} if isinstance(value, dict) and key in base else value
-    return descriptor_config("default", **base)
-
-
-@pytest.fixture(scope="module")
-def stack(tmp_path_factory: pytest.TempPathFactory) -> ImageStack:
-    from tests.synthetic import place_pattern_stack
-
-    # 4 places x 6 images x 3 traversals; traversal 2 is the test split, 43 images train.
-    return place_pattern_stack(
-        tmp_path_factory.mktemp("desc") / "map", n_places=4, per_place=6, traversals=3
-    )
 
 
 def weights(path: Path) -> dict[str, dict[str, torch.Tensor]]:
@@ -65,19 +40,15 @@ def weights(path: Path) -> dict[str, dict[str, torch.Tensor]]:
     return {"model": states["model"], "discriminator": states["discriminator"]}
 
 
-def test_data_uses_training_split_only(stack: ImageStack) -> None:
-    data = DescriptorData.from_stack(stack, tiny_config())
-    train = set(data.splits.train.tolist())
-    assert set(data.pairs.anchors.tolist()) <= train
-    assert set(data.pairs.candidates.tolist()) <= train
-    assert set(data.database.tolist()) == train
-    # Traversals 0 and 1 sit 0.5 m apart on the same x grid: every training image has one.
-    assert data.pairs.summary()["with_candidates"] == len(train) == 43
+def test_the_split_out_names_still_import_from_train() -> None:
+    import retrieval.train as train
+    from retrieval import train_config, training_data, validation
 
-
-def test_too_few_pairs_is_a_clear_error(stack: ImageStack) -> None:
-    with pytest.raises(DatasetError, match="candidate match within 0.1 m"):
-        DescriptorData.from_stack(stack, tiny_config(pairs={"d_lambda_m": 0.1}))
+    assert train.descriptor_config is train_config.descriptor_config
+    assert train.PRESETS is train_config.PRESETS
+    assert train.DescriptorData is training_data.DescriptorData
+    assert train.pair_augmentation is training_data.pair_augmentation
+    assert train.recall_at_1 is validation.recall_at_1
 
 
 def test_one_gan_step_changes_g_and_d(stack: ImageStack) -> None:
@@ -159,59 +130,6 @@ def test_load_refuses_other_checkpoints(tmp_path: Path) -> None:
     path = save_checkpoint(tmp_path / "c.safetensors", {"model": {}}, {"kind": "classifier"})
     with pytest.raises(CheckpointError, match="not a descriptor checkpoint"):
         load_descriptor(path)
-
-
-def test_recall_at_1_known_values() -> None:
-    # Queries at x = 0, 10, 100; database at x = 1 and 12. Query 0's nearest descriptor (L1)
-    # is db 0, 1 m away: right. Query 1's is db 0 too (L1 0.1 vs 1.8), 9 m away: wrong,
-    # though db 1 lies 2 m away. Query 2 has no database image within 5 m: left out.
-    # Recall = 1 / 2 over 2 counted queries.
-    qz = np.array([[0.0, 0.0], [0.0, 0.2], [1.0, 1.0]], dtype=np.float32)
-    dz = np.array([[0.0, 0.1], [1.0, 1.0]], dtype=np.float32)
-    qxy = np.array([[0.0, 0.0], [10.0, 0.0], [100.0, 0.0]])
-    dxy = np.array([[1.0, 0.0], [12.0, 0.0]])
-    assert recall_at_1(qz, qxy, dz, dxy, 5.0) == (0.5, 2)
-    with pytest.raises(DatasetError, match="database is empty"):
-        recall_at_1(qz, qxy, dz[:0], dxy[:0], 5.0)
-
-
-def test_recall_at_1_leaves_out_the_query_traversal() -> None:
-    # Query (traversal 0) at x = 0. Database: its own traversal's image at x = 1 (descriptor
-    # identical: nearest) and traversal 1's images at x = 2 and 50. Without groups the
-    # nearest (x = 1) is right. With groups x = 1 is out; the nearest left is x = 50 (L1 0.5
-    # vs 0.9): wrong, though x = 2 is a positive. A traversal-1 query at x = 50 has only its
-    # own traversal near it and is not counted.
-    qz = np.array([[0.0], [5.0]], dtype=np.float32)
-    dz = np.array([[0.0], [0.9], [0.5]], dtype=np.float32)
-    qxy = np.array([[0.0, 0.0], [50.0, 0.0]])
-    dxy = np.array([[1.0, 0.0], [2.0, 0.0], [50.0, 0.0]])
-    assert recall_at_1(qz[:1], qxy[:1], dz, dxy, 5.0) == (1.0, 1)
-    q_groups, db_groups = np.array([0, 1]), np.array([0, 1, 1])
-    assert recall_at_1(qz, qxy, dz, dxy, 5.0, q_groups, db_groups) == (0.0, 1)
-    with pytest.raises(ValueError, match="both query_groups and db_groups"):
-        recall_at_1(qz, qxy, dz, dxy, 5.0, q_groups)
-
-
-@pytest.mark.parametrize("mode", ["one", "both"])
-def test_pair_masks(mode: str) -> None:
-    config = tiny_config(pair_masks=mode, augment={"mask_probability": 0.6})
-    orig, cand = pair_augmentation(config, 400, 32, 32, torch.Generator().manual_seed(0))
-    both = int((orig.masked & cand.masked).sum())
-    # one: never both. both: independent draws, 0.6^2 of 400 = 144 expected.
-    assert both == 0 if mode == "one" else 100 < both < 190
-    assert bool(orig.masked.any()) and bool(cand.masked.any())
-    assert not torch.equal(orig.shift, cand.shift)  # each member keeps its own shift
-
-
-def test_presets() -> None:
-    assert descriptor_config("self").loss.losses == "self"
-    paper = descriptor_config("paper", train={"epochs": 3})
-    assert paper.model.backbone == "vgg16" and paper.loss.contrastive == "paper"
-    assert paper.train.epochs == 3 and paper.lr == 2e-5
-    with pytest.raises(ConfigError, match="unknown descriptor preset"):
-        descriptor_config("fast")
-    with pytest.raises(ConfigError, match="unknown option"):
-        descriptor_config(loss={"lambda": 1.0})
 
 
 @pytest.mark.slow

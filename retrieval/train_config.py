@@ -1,0 +1,99 @@
+"""The descriptor's training configuration (seed 002, III-B and IV-A) and its named presets.
+
+``descriptor_config(preset, **overrides)`` is how the CLI, the demo and the notebooks build one;
+:func:`retrieval.train.train_descriptor` runs it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from retrieval.descriptor import DescriptorConfig
+from retrieval.losses import LossConfig
+from retrieval.pairs import PairConfig
+from toolkit.core.config import check_fields, from_dict, param, to_dict
+from toolkit.core.errors import ConfigError
+from toolkit.learn.augment import AugmentConfig
+from toolkit.learn.splits import SplitConfig
+from toolkit.learn.training import TrainConfig
+
+
+@dataclass(frozen=True)
+class DescriptorTrainConfig:
+    model: DescriptorConfig = field(default_factory=DescriptorConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    pairs: PairConfig = field(default_factory=PairConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    split: SplitConfig = field(default_factory=SplitConfig)
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=20, batch_size=32))
+    optimizer: Literal["adam", "sgd"] = param(
+        "adam", "optimizer of G and D: adam (seed 002 IV-A) or plain sgd (no momentum)"
+    )
+    lr: float = param(2e-5, "learning rate of G and D (seed 002 IV-A: Adam at 2e-5)", "> 0")
+    lr_step_epochs: int = param(25, "multiply the learning rate by lr_gamma every N epochs", ">= 1")
+    lr_gamma: float = param(0.5, "learning-rate factor per step (seed 002: halved)", "(0, 1]")
+    betas: tuple[float, float] = param((0.9, 0.999), "Adam betas", "[0, 1)")
+    val_radius_m: float = param(
+        5.0, "validation: a retrieval within this distance [m] is right", "> 0"
+    )
+    database_spacing_m: float = param(
+        0.0, "validation database: training images every N m of path (0 = all)", ">= 0"
+    )
+    embed_batch_size: int = param(
+        64, "images per forward pass when embedding for validation", ">= 1"
+    )
+    val_other_traversals: bool = param(
+        True, "validation retrieves from the other traversals only (as test queries must)"
+    )
+    pair_masks: Literal["one", "both"] = param(
+        "one",
+        "masks per pair: one (at most one member masked: a masked query against an unmasked "
+        "database image, as diagnosis asks) or both (independent masks)",
+    )
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if not self.lr > 0 or self.lr_step_epochs < 1 or not 0 < self.lr_gamma <= 1:
+            raise ValueError("lr must be > 0, lr_step_epochs >= 1 and lr_gamma in (0, 1]")
+        if not self.val_radius_m > 0:
+            raise ValueError(f"val_radius_m must be positive, got {self.val_radius_m}")
+
+
+#: Named presets (nested overrides of the defaults). ``paper``: seed 002's choices (VGG16, the
+#: raw-cosine ratio anchored on originals only, every other sample a negative, loss weights
+#: 0.1, d_lambda 0.5 m); ``self`` / ``self+desc``: the loss ablations; ``cpu``: the default network at
+#: 5x the paper's learning rate, which converges in the few epochs a CPU affords (on the tiny
+#: world 1e-3 collapsed every descriptor onto one direction within two steps).
+PRESETS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "cpu": {"lr": 1e-4, "lr_step_epochs": 10},
+    "paper": {
+        "model": {"backbone": "vgg16"},
+        "loss": {
+            "contrastive": "paper",
+            "symmetric": False,
+            "negative_exclusion_m": 0.0,
+            "lambda_adv": 0.1,
+            "lambda_desc": 0.1,
+        },
+        "pairs": {"d_lambda_m": 0.5},
+    },
+    "self": {"loss": {"losses": "self"}},
+    "self+desc": {"loss": {"losses": "self+desc"}},
+}
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def descriptor_config(preset: str = "default", **overrides: Any) -> DescriptorTrainConfig:
+    """The preset ``preset`` with nested ``overrides`` (e.g. ``loss={"losses": "self"}``)."""
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown descriptor preset {preset!r}; choose from {sorted(PRESETS)}")
+    base = to_dict(DescriptorTrainConfig())
+    return from_dict(DescriptorTrainConfig, _merge(_merge(base, PRESETS[preset]), overrides))
