@@ -21,26 +21,14 @@ from retrieval.localizer import (
     pdv_from_neighbours,
     place_scores,
 )
+from tests.fixtures.places import places_table, poses_at
 from tests.synthetic import place_pattern_stack
 from toolkit.core.errors import ConfigError, DatasetError
-from toolkit.image.places import PlaceConfig, PlaceTable
 from toolkit.learn.splits import SplitConfig
 
 
 def flatten(images: torch.Tensor) -> torch.Tensor:
     return images.flatten(1)
-
-
-def places_table(n: int) -> PlaceTable:
-    """``n`` places on a row of 40 m cells: class k = cell (k, 0)."""
-    cells = np.stack([np.arange(n), np.zeros(n, np.int64)], axis=1)
-    return PlaceTable(PlaceConfig(), cells, np.full(n, 20))
-
-
-def poses_at(x: np.ndarray) -> np.ndarray:
-    poses = np.tile(np.eye(4), (len(x), 1, 1))
-    poses[:, 0, 3] = x
-    return poses
 
 
 def localizer_1d(

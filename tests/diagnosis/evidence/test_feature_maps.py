@@ -10,7 +10,7 @@ from diagnosis.localizer.protocol import FeatureLocalizer
 from retrieval.descriptor import DescriptorConfig, build_descriptor
 from retrieval.index import IndexConfig, build_index
 from retrieval.localizer import RetrievalLocalizer
-from tests.retrieval.test_localizer import places_table, poses_at
+from tests.fixtures.places import places_table, poses_at
 from toolkit.core.errors import ConfigError
 
 

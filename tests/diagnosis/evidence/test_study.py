@@ -12,7 +12,7 @@ from diagnosis.evidence.study import (
     window_study,
 )
 from tests.diagnosis.fakes import StaticFractionLocalizer, scene
-from tests.toolkit.score.test_metrics import truth
+from tests.fixtures.truth import truth
 
 
 def _truth_of(image: torch.Tensor):

@@ -12,7 +12,7 @@ import diagnosis.report.demo_report as demo_report
 from diagnosis.change.detect import Detection
 from diagnosis.score.experiments import PairResult
 from diagnosis.score.scoring import score_detection
-from tests.toolkit.score.test_metrics import truth
+from tests.fixtures.truth import truth
 
 
 def _detection(maps: np.ndarray) -> Detection:

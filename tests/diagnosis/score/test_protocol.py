@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from diagnosis.score.protocol import ProtocolConfig, baselines_for, render_protocol, score_maps
-from tests.toolkit.score.test_metrics import truth
+from tests.fixtures.truth import truth
 
 
 def _truths(n: int = 6) -> list:

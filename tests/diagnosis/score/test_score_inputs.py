@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.diagnosis.update.test_inputs import MAP, NEW, fake_detection
+from tests.fixtures.detection import MAP, NEW, fake_detection
 
 
 def _score(detection: Path, stacks: Path, *extra: str) -> int:

@@ -11,13 +11,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 import torch
 
 from diagnosis.change.detect import Detection
+from tests.fixtures.detection import MAP, NEW, fake_detection
 
-MAP, NEW, OTHER = "2012-01-22", "2012-03-31", "2012-08-04"
+OTHER = "2012-08-04"
 
 
 @pytest.fixture(scope="module")
@@ -54,41 +54,6 @@ def map_index(twice: Path, descriptor: Path, tmp_path_factory: pytest.TempPathFa
 
     out = tmp_path_factory.mktemp("map-index")
     return index_for_session(open_stacks(twice), descriptor, MAP, out, progress=False)
-
-
-def fake_detection(
-    folder: Path, twice: Path, *, live: str = NEW, map_session: str = MAP, **meta: Any
-) -> Path:
-    """A small detection folder as `mapdiag detect` writes one (its meta names the seasons)."""
-    from toolkit.image.preprocess import open_stacks
-
-    stack = open_stacks(twice).stacks[live]
-    b, m = 2, 1
-    rng = np.random.default_rng(len(meta))
-    record = {
-        "config": {},
-        "live_session": live,
-        "map_session": map_session,
-        "live_stack": str(stack.path),
-        "live_content": stack.content,
-        "localizer": "ClassifierLocalizer",
-        "localizer_accuracy": {"top1": 0.5},
-        "images": b,
-        **meta,
-    }
-    det = Detection(
-        maps=rng.random((b, 8, 8)).astype(np.float32),
-        image_ids=np.arange(b, dtype=np.int64),
-        windows=np.zeros((b, m, 4), dtype=np.int64),
-        ranks=np.ones((b, m), dtype=np.int64),
-        entropy=np.zeros((b, m), dtype=np.float32),
-        probs=np.ones((b, m), dtype=np.float32),
-        values=rng.random((b, m)).astype(np.float32),
-        active=np.ones((b, m), dtype=bool),
-        mode="keep",
-        meta=record,
-    )
-    return det.save(folder)
 
 
 def _update(twice: Path, checkpoint: Path, out: Path, *extra: str) -> int:

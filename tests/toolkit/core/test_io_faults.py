@@ -21,7 +21,7 @@ from toolkit.core.errors import DatasetError, MapdiagError
 from toolkit.core.io import atomic_path, is_temp, write_json, write_npy, write_text
 from toolkit.learn.checkpoint import load_weights_file, save_checkpoint
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 ENOSPC = OSError(errno.ENOSPC, "No space left on device")
 
 
@@ -157,7 +157,7 @@ class TestDiskFull:
     def test_image_stacks_are_written_through_allocated_memmaps(
         self, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     ) -> None:
-        from tests.toolkit.image.test_camera import quat_csv, write_images
+        from tests.fixtures.camera import quat_csv, write_images
         from toolkit.image.camera import read_image_folder
 
         write_images(tmp_path / "img", 3)
@@ -176,7 +176,7 @@ class TestDiskFull:
         found = []
         for path in sorted((ROOT / p) for p in ("toolkit", "diagnosis", "retrieval")):
             for source in path.rglob("*.py"):
-                if source.name == "io.py" and source.parent.name == "toolkit":
+                if source.name == "io.py" and source.parent.name == "core":
                     continue
                 text = source.read_text()
                 if "open_memmap(" in text or 'mode="w+"' in text or "mode='w+'" in text:
@@ -268,7 +268,7 @@ class TestTruncatedFiles:
 
     def test_a_truncated_checkpoint_in_a_run_folder_is_named(self, tmp_path: Path) -> None:
         """Both when it is used (named before the folder is called mixed) and on --resume."""
-        from tests.toolkit.learn.test_training_faults import Toy, run
+        from tests.fixtures.training import Toy, run
         from toolkit.learn.training import check_trained
 
         folder = tmp_path / "run"

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.toolkit.datasets.test_datasets import WRITERS, tiny_clouds, truncate
+from tests.fixtures.datasets import WRITERS, tiny_clouds, truncate
 from toolkit.core.errors import DatasetError, ScanError
 from toolkit.datasets import READERS, detect_format, list_sessions, open_session
 from toolkit.datasets.info import describe

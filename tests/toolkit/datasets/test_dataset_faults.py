@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from diagnosis.cli import main
-from tests.toolkit.datasets.test_datasets import (
+from tests.fixtures.datasets import (
     STAMPS_US,
     tiny_clouds,
     write_kitti,

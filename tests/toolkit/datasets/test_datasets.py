@@ -1,119 +1,19 @@
 """Registry conformance: every format in READERS opens a tiny 3-scan fixture the same way.
 
-Each format needs a writer below; a format registered without one fails
-``test_every_format_has_a_fixture``, so new readers are tested automatically (timm style).
+Each format needs a writer in ``tests/fixtures/datasets.py``; a format registered without one
+fails ``test_every_format_has_a_fixture``, so new readers are tested automatically (timm style).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import open3d as o3d
 import pytest
 
+from tests.fixtures.datasets import WRITERS, tiny_clouds, truncate
 from toolkit.core.errors import ConfigError, DatasetError, ScanError
-from toolkit.core.geometry import planar_pose
 from toolkit.datasets import READERS, detect_format, list_sessions, open_session
-from toolkit.datasets.nclt import write_groundtruth, write_velodyne_sync
-
-STAMPS_US = np.array([1_000_000, 1_100_000, 1_200_000], dtype=np.int64)
-
-
-def tiny_clouds(n: int = 50, count: int = 3, seed: int = 0) -> list[np.ndarray]:
-    """``count`` float32 [n, 4] clouds inside every format's range (NCLT: [-100, 227] m)."""
-    rng = np.random.default_rng(seed)
-    out = []
-    for _ in range(count):
-        xyz = rng.uniform([-20, -20, -2], [20, 20, 5], size=(n, 3))
-        out.append(np.column_stack([xyz, rng.integers(0, 255, n)]).astype(np.float32))
-    return out
-
-
-def write_nclt(
-    root: Path, clouds: list[np.ndarray], stamps: np.ndarray = STAMPS_US
-) -> tuple[str, list[Path]]:
-    name = "2012-01-22"
-    paths = []
-    for stamp, c in zip(stamps, clouds):
-        path = root / name / "velodyne_sync" / f"{stamp}.bin"
-        write_velodyne_sync(path, c[:, :3], c[:, 3], np.zeros(len(c)))
-        paths.append(path)
-    gt_t = np.arange(stamps[0] - 100_000, stamps[-1] + 100_001, 100_000)  # 10 Hz, around
-    gt_path = root / "ground_truth" / f"groundtruth_{name}.csv"
-    write_groundtruth(gt_path, gt_t, np.stack([np.eye(4)] * len(gt_t)))
-    return name, paths
-
-
-def write_kitti(
-    root: Path, clouds: list[np.ndarray], stamps: np.ndarray = STAMPS_US
-) -> tuple[str, list[Path]]:
-    name = "05"
-    paths = []
-    for k, c in enumerate(clouds):
-        path = root / "sequences" / name / "velodyne" / f"{k:06d}.bin"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        c.astype("<f4").tofile(path)
-        paths.append(path)
-    rows = [np.concatenate([[t / 1e6], np.eye(4)[:3].ravel()]) for t in stamps]
-    (root / "poses").mkdir()
-    np.savetxt(root / "poses" / f"{name}.txt", np.asarray(rows))
-    return name, paths
-
-
-def write_mulran(
-    root: Path, clouds: list[np.ndarray], stamps: np.ndarray = STAMPS_US
-) -> tuple[str, list[Path]]:
-    name = "KAIST01"
-    paths = []
-    ns = stamps * 1000 + 1_561_000_000_000_000_000
-    for t, c in zip(ns, clouds):
-        path = root / name / "sensor_data" / "Ouster" / f"{t}.bin"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        c.astype("<f4").tofile(path)
-        paths.append(path)
-    lines = [f"{t}," + ",".join(map(str, np.eye(4)[:3].ravel())) for t in ns]
-    (root / name / "global_pose.csv").write_text("\n".join(lines) + "\n")
-    return name, paths
-
-
-def write_pcd(
-    root: Path, clouds: list[np.ndarray], stamps: np.ndarray = STAMPS_US
-) -> tuple[str, list[Path]]:
-    name = "scans"
-    paths = []
-    (root / name).mkdir(parents=True)
-    for k, c in enumerate(clouds):
-        cloud = o3d.t.geometry.PointCloud(
-            o3d.core.Tensor.from_numpy(np.ascontiguousarray(c[:, :3]))
-        )
-        cloud.point.intensity = o3d.core.Tensor.from_numpy(np.ascontiguousarray(c[:, 3:4]))
-        path = root / name / f"full{k}.pcd"
-        o3d.t.io.write_point_cloud(path, cloud)
-        paths.append(path)
-    blocks = []
-    for k, t in enumerate(stamps):
-        pose = planar_pose(float(k), 0.0, 0.0)
-        pose[3, 3] = t / 1e6  # BALM's row 3 = [0, 0, 0, timestamp_s]
-        blocks.append(pose)
-    np.savetxt(root / "poses.txt", np.concatenate(blocks), delimiter=",")
-    return name, paths
-
-
-#: format -> writer(root, clouds, stamps=STAMPS_US) -> (session name, scan paths).
-WRITERS: dict[str, Callable[..., tuple[str, list[Path]]]] = {
-    "nclt": write_nclt,
-    "kitti": write_kitti,
-    "mulran": write_mulran,
-    "pcd": write_pcd,
-}
-
-
-def truncate(path: Path) -> None:
-    """Cut a file mid-record: every format must notice (odd size, or a short binary body)."""
-    data = path.read_bytes()
-    path.write_bytes(data[: len(data) // 2 + 3])
 
 
 def test_every_format_has_a_fixture() -> None:

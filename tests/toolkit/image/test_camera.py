@@ -9,30 +9,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from tests.fixtures.camera import quat_csv, rgb, write_images
 from toolkit.core.errors import DatasetError
 from toolkit.core.geometry import yaw_of
 from toolkit.image.camera import ImageFolderConfig, read_image_folder, read_pose_csv
-
-
-def rgb(seed: int, h: int = 12, w: int = 16) -> np.ndarray:
-    return np.random.default_rng(seed).integers(0, 256, (h, w, 3), dtype=np.uint8)
-
-
-def write_images(folder: Path, n: int, h: int = 12, w: int = 16) -> list[np.ndarray]:
-    folder.mkdir(parents=True, exist_ok=True)
-    arrays = [rgb(i, h, w) for i in range(n)]
-    for i, a in enumerate(arrays):
-        Image.fromarray(a).save(folder / f"img{i}.png")
-    return arrays
-
-
-def quat_csv(path: Path, names: list[str], header: bool = True, traversal: bool = True) -> Path:
-    # Identity quaternion (optical frame); camera i at x = i m, traversal i % 2.
-    lines = ["name,x,y,z,qw,qx,qy,qz" + (",traversal" if traversal else "")] if header else []
-    for i, name in enumerate(names):
-        lines.append(f"{name},{i},0,1.5,1,0,0,0" + (f",{i % 2}" if traversal else ""))
-    path.write_text("\n".join(lines) + "\n")
-    return path
 
 
 class TestPoseCSV:

@@ -5,15 +5,14 @@ synthetic stacks checks the real schedules."""
 
 from __future__ import annotations
 
-import math
 import shutil
 from pathlib import Path
 from typing import Any
 
 import pytest
 import torch
-from torch import nn
 
+from tests.fixtures.training import NAN, Toy, run
 from toolkit.core.errors import ConfigError, TrainingError
 from toolkit.core.io import read_json
 from toolkit.learn.checkpoint import (
@@ -23,66 +22,7 @@ from toolkit.learn.checkpoint import (
     read_header,
     save_checkpoint,
 )
-from toolkit.learn.training import check_trained, fit
-
-NAN = float("nan")
-
-
-class Toy:
-    """A linear model whose validation score rises every epoch (a diverged epoch included,
-    like the NaN classifier's "val top-1 0.211": argmax of NaN logits is class 0). With
-    ``spans`` its step follows a cosine over ``total`` epochs, restored from the checkpoint
-    like a torch scheduler's ``T_max``."""
-
-    def __init__(
-        self, total: int = 4, diverge_at: int | None = None, how: str = "loss", spans: bool = True
-    ) -> None:
-        torch.manual_seed(0)
-        self.model = nn.Linear(3, 2)
-        self.optimizer = torch.optim.SGD(self.model.parameters(), lr=0.1)
-        self.total, self.diverge_at, self.how = total, diverge_at, how
-        self.schedule_spans_epochs = spans
-        self.interrupt_at: int | None = None
-        self.epoch = -1
-
-    def state(self) -> dict[str, Any]:
-        return {
-            "model": self.model.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "schedule": {"total": self.total},
-        }
-
-    def load_state(self, state: dict[str, Any]) -> None:
-        self.model.load_state_dict(state["model"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.total = int(state["schedule"]["total"])
-
-    def train_epoch(self, epoch: int, progress: bool) -> dict[str, float]:
-        if epoch == self.interrupt_at:
-            raise KeyboardInterrupt
-        self.epoch = epoch
-        with torch.no_grad():
-            if epoch == self.diverge_at and self.how == "loss":
-                self.model.weight.fill_(NAN)
-                return {"loss": NAN}
-            if epoch == self.diverge_at:  # finite loss, infinite weights
-                self.model.bias.fill_(math.inf)
-            else:
-                step = math.cos(math.pi * epoch / self.total) if self.schedule_spans_epochs else 1
-                self.model.weight.add_(0.1 * step)
-        return {"loss": 1.0 / (epoch + 1)}
-
-    def validate(self) -> dict[str, float]:
-        return {"val": 0.1 * (self.epoch + 1)}
-
-
-def run(task: Toy | None, folder: Path, epochs: int, **kw: Any) -> Any:
-    task = task or Toy(epochs)
-    header = {"kind": "toy", "config": {"lr": 0.1}, "runtime": {"epochs": epochs}}
-    return fit(
-        task, folder, epochs=epochs, select_metric="val", select_mode="max", header=header,
-        progress=False, **kw,
-    )  # fmt: skip
+from toolkit.learn.training import check_trained
 
 
 class TestDivergence:

@@ -3,14 +3,13 @@ hand-made 8 x 8 truths, truth agreement, the oracle and random baselines, render
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from tests.fixtures.truth import truth
 from toolkit.datasets.scan import Scan
 from toolkit.image.bev import BEVConfig
 from toolkit.score.metrics import (
@@ -35,30 +34,6 @@ from toolkit.truth.groundtruth import CellTruth, changed_cells
 from toolkit.truth.registration import Registration
 
 REJECTED = Registration(np.eye(4), 0.1, 0.3, "icp", False, "fitness 0.100 < min_fitness 0.5")
-
-
-def truth(changed: np.ndarray, occupied: np.ndarray | None = None, **kw: Any) -> CellTruth:
-    """A data truth with these labels (live heights 1 where changed, maps empty)."""
-    occupied = changed.copy() if occupied is None else occupied
-    fields: dict[str, Any] = {
-        "changed": changed,
-        "live_height": changed.astype(np.float32),
-        "map_height": np.zeros(changed.shape, np.float32),
-        "live_occupied": occupied,
-        "map_occupied": np.zeros_like(occupied),
-        "live_seen": np.ones_like(occupied),
-        "map_seen": np.ones_like(occupied),
-        "cell_m": 0.3,
-        "source": "data",
-        "th_percent": 20.0,
-        "tolerance_cells": 0,
-        "scan_index": 0,
-        "stamp": 0,
-        "registration": None,
-        "T_world_sensor": np.eye(4),
-    }
-    fields.update(kw)
-    return CellTruth(**fields)
 
 
 # ----------------------------------------------------------------------------- AP
