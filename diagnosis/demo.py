@@ -13,8 +13,6 @@ the full (small world) and ``quick`` (tiny world) settings.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
 import time
 from collections.abc import Callable
@@ -50,7 +48,7 @@ from retrieval.train import descriptor_config, train_descriptor
 from toolkit.core.config import check_fields, from_dict, param, replace, to_dict
 from toolkit.core.errors import ConfigError, DatasetError
 from toolkit.core.io import read_json, write_json
-from toolkit.core.runfolder import file_digest, open_run
+from toolkit.core.runfolder import file_digest, fingerprint, open_run
 from toolkit.image.preprocess import PreprocessResult, preprocess
 from toolkit.learn.training import TrainConfig
 from toolkit.score.metrics import agreement
@@ -370,8 +368,7 @@ def _realism(data: Path, out: Path, config: DemoConfig) -> list[dict[str, Any]]:
 def keyed(runs: Path, name: str, config: Any) -> Path:
     """``runs/<name>-<hash of the config>``: a changed configuration trains afresh beside the
     old run instead of refusing to resume it; an unchanged one resumes or skips."""
-    digest = hashlib.sha1(json.dumps(to_dict(config), sort_keys=True).encode()).hexdigest()
-    return runs / f"{name}-{digest[:8]}"
+    return runs / f"{name}-{fingerprint(to_dict(config))[:8]}"
 
 
 def demo_world(data: Path, config: DemoConfig, progress: bool = True) -> Any:

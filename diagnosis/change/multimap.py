@@ -33,7 +33,7 @@ from toolkit.core.io import read_json, write_json
 from toolkit.core.runfolder import Overwrite, content_id, file_digest, open_run
 from toolkit.image.places import PlaceTable
 from toolkit.image.preprocess import PREPROCESS_KIND, PreprocessResult, open_stacks
-from toolkit.score.metrics import average_precision
+from toolkit.score.ap import average_precision
 
 if TYPE_CHECKING:
     from toolkit.sim import WorldTruth

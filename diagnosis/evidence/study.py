@@ -29,7 +29,7 @@ from diagnosis.localizer.protocol import Localizer
 from toolkit.image.masks import MaskMode
 from toolkit.render.plotting import save
 from toolkit.score.metrics import region_ratios
-from toolkit.truth.groundtruth import CellTruth
+from toolkit.truth.cells import CellTruth
 
 
 @dataclass

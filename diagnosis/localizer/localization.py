@@ -238,8 +238,7 @@ def refine_poses(
     stacks: PreprocessResult, loc: RetrievalLocalizer, qs: QuerySet, n: int
 ) -> dict[str, float]:
     """Coarse pose (top-1 neighbour's) vs. after registering the live scan to that map scan."""
-    from toolkit.truth.groundtruth import register
-    from toolkit.truth.registration import RegistrationConfig
+    from toolkit.truth.registration import RegistrationConfig, register
 
     refine_config = RegistrationConfig(global_fallback=False, voxel_sizes_m=(2.0, 1.0, 0.5, 0.25))
 

@@ -36,7 +36,8 @@ from toolkit.core.io import read_json, write_json
 from toolkit.core.runfolder import plain_json
 from toolkit.image.preprocess import PreprocessResult
 from toolkit.score.metrics import cell_level
-from toolkit.truth.groundtruth import CellTruth, GroundTruthConfig, sweep_th
+from toolkit.truth.cells import CellTruth, sweep_th
+from toolkit.truth.groundtruth import GroundTruthConfig
 
 log = logging.getLogger(__name__)
 

@@ -26,9 +26,10 @@ import numpy as np
 from diagnosis.evidence.baselines import window_means
 from toolkit.core.config import param
 from toolkit.image.masks import MaskMode
+from toolkit.score.ap import average_precision
 from toolkit.score.bootstrap import format_interval, pooled_ap_ratio, ratio_of_means
-from toolkit.score.metrics import ChangeSide, average_precision, cell_level, region_ratios
-from toolkit.truth.groundtruth import CellTruth
+from toolkit.score.metrics import ChangeSide, cell_level, region_level
+from toolkit.truth.cells import CellTruth
 
 SIDES: tuple[ChangeSide, ...] = ("all", "added", "removed")
 
@@ -110,21 +111,22 @@ def region_figures(
 ) -> dict[str, Any]:
     """Region AP of window ``values`` beside random and the best baseline's window means."""
     size = next(iter(baselines.maps.values())).shape[1:]
-    ratios = region_ratios(truths, windows, mode, (int(size[0]), int(size[1])))
-    labels = ratios > config.cr_percent / 100.0
-    use = np.array([t.accepted for t in truths])[:, None] & np.ones_like(labels)
+    region = region_level(
+        values, windows, mode, (int(size[0]), int(size[1])), truths, config.cr_percent
+    )
+    labels, use = region.labels, region.scored
     y = labels[use]
     if not y.any():
-        return {"ap": float("nan"), "random": float(y.mean()) if len(y) else float("nan")}
+        return {"ap": float("nan"), "random": region.positive_rate}
     r, sd = config.resamples, config.seed
     candidates = {k: window_means(m, windows, mode) for k, m in baselines.maps.items()}
     candidate_ap = {k: average_precision(c[use], y) for k, c in candidates.items()}
     best = max(candidate_ap, key=candidate_ap.__getitem__)
     return {
-        "ap": average_precision(np.asarray(values)[use], y),
-        "random": float(y.mean()),
-        "windows": int(use.sum()),
-        "positives": int(y.sum()),
+        "ap": region.ap,
+        "random": region.positive_rate,
+        "windows": region.windows,
+        "positives": region.positives,
         "x_random": pooled_ap_ratio(values, labels, use=use, resamples=r, seed=sd).to_dict(),
         "baseline": best,
         "baseline_ap": candidate_ap[best],

@@ -31,17 +31,11 @@ from toolkit.core.io import atomic_path, read_json, write_json
 from toolkit.core.runfolder import record_entry
 from toolkit.datasets import open_session
 from toolkit.image.preprocess import PreprocessResult
-from toolkit.score.metrics import (
-    average_precision,
-    cell_level,
-    interpolated_ap,
-    oracle_scores,
-    point_level,
-    random_scores,
-    region_ratios,
-    truth_flag_rates,
-)
-from toolkit.truth.groundtruth import CellTruth, GroundTruthConfig, truth_exact, truth_from_data
+from toolkit.score.metrics import cell_level, oracle_scores, random_scores, region_level
+from toolkit.score.points import point_level, truth_flag_rates
+from toolkit.truth.cells import CellTruth
+from toolkit.truth.exact import truth_exact
+from toolkit.truth.groundtruth import GroundTruthConfig, truth_from_data
 from toolkit.truth.registration import Registration
 
 log = logging.getLogger(__name__)
@@ -238,22 +232,22 @@ def region_scores(
     """Region level (seed 001): every query made is a sample, scored by its failure value and
     labelled changed when its evidence region's changed / occupied ratio exceeds CR."""
     size = detection.maps.shape[1:]
-    ratios = region_ratios(
-        truths,
+    r = region_level(
+        detection.values,
         detection.windows,
         detection.mode,  # type: ignore[arg-type]
         (int(size[0]), int(size[1])),
+        truths,
+        cr_percent,
+        active=detection.active,
     )
-    accepted = np.array([t.accepted for t in truths])
-    use = accepted[:, None] & detection.active
-    scores, labels = detection.values[use], (ratios > cr_percent / 100.0)[use]
     return {
-        "ap": average_precision(scores, labels) if labels.any() else float("nan"),
-        "ap51": interpolated_ap(scores, labels) if labels.any() else float("nan"),
-        "positive_rate": float(labels.mean()) if len(labels) else float("nan"),
-        "windows": int(use.sum()),
-        "positives": int(labels.sum()),
-        "cr_percent": float(cr_percent),
+        "ap": r.ap,
+        "ap51": r.interp_ap,
+        "positive_rate": r.positive_rate,
+        "windows": r.windows,
+        "positives": r.positives,
+        "cr_percent": r.cr_percent,
     }
 
 

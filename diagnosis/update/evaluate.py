@@ -4,7 +4,7 @@ The classifier succeeds on an image when its top-1 place is the true place; the 
 localizer when its coarse pose (the top-1 database item's) lies within ``radius_m`` of the
 true position (R@1 at 5 m by default; every evaluation image counts in the denominator,
 with or without a database item that close). Gains between two updates are read from the
-same images: :func:`paired_bootstrap` resamples images, not runs.
+same images: :func:`toolkit.score.bootstrap.mean_difference` resamples images, not runs.
 """
 
 from __future__ import annotations
@@ -53,24 +53,3 @@ def localized(
             out.append((localizer.predict(images).argmax(1) == columns).numpy())
     return np.concatenate(out) if out else np.zeros(0, dtype=bool)
 
-
-def paired_bootstrap(
-    a: np.ndarray, b: np.ndarray, resamples: int = 2000, seed: int = 0, level: float = 0.95
-) -> tuple[float, float, float]:
-    """``(mean(a - b), low, high)``: the gain of ``a`` over ``b`` with a percentile interval.
-
-    Args:
-        a, b: float ``[E]`` per-image success of two updates on the same images (a run's
-            hits, or the mean hits over several random draws).
-    """
-    d = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
-    if d.ndim != 1 or len(d) == 0:
-        raise ValueError(f"need two equal, non-empty [E] vectors, got {np.shape(a)}, {np.shape(b)}")
-    rng = np.random.default_rng(seed)
-    means = d[rng.integers(0, len(d), size=(resamples, len(d)))].mean(axis=1)
-    tail = 100 * (1 - level) / 2
-    return (
-        float(d.mean()),
-        float(np.percentile(means, tail)),
-        float(np.percentile(means, 100 - tail)),
-    )

@@ -13,8 +13,6 @@ ceiling's gain, and paired-bootstrap intervals of one method's gain over another
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
 import shutil
 from collections.abc import Mapping
@@ -27,7 +25,7 @@ import numpy as np
 from diagnosis.change.detect import Detection
 from diagnosis.localizer.protocol import Localizer
 from diagnosis.update.classifier import ClassifierUpdateConfig, ClassifierUpdater
-from diagnosis.update.evaluate import localized, metric_name, paired_bootstrap, retrieval_hits
+from diagnosis.update.evaluate import localized, metric_name, retrieval_hits
 from diagnosis.update.halves import split_halves
 from diagnosis.update.place_evidence import PlaceEvidence, place_evidence
 from diagnosis.update.retrieval import IndexUpdateConfig, updated_index
@@ -36,7 +34,9 @@ from retrieval.index_map import embed_stack_images
 from retrieval.localizer import RetrievalLocalizer
 from toolkit.core.config import param, replace, to_dict
 from toolkit.core.io import read_json, write_json
+from toolkit.core.runfolder import fingerprint
 from toolkit.image.preprocess import PreprocessResult
+from toolkit.score.bootstrap import mean_difference
 
 log = logging.getLogger(__name__)
 
@@ -134,7 +134,9 @@ class MaintenanceResult:
 
     def gain(self, a: str, b: str, budget: float) -> tuple[float, float, float]:
         """``(mean, low, high)`` of ``a``'s accuracy gain over ``b`` (paired, 95%)."""
-        return paired_bootstrap(self.hits(a, budget), self.hits(b, budget), self.bootstrap)
+        return mean_difference(
+            self.hits(a, budget), self.hits(b, budget), resamples=self.bootstrap
+        ).as_tuple()
 
     @property
     def budgets(self) -> list[float]:
@@ -206,8 +208,7 @@ def _arm_plan(config: MaintenanceConfig) -> list[tuple[str, float, int]]:
 
 
 def _key(config: MaintenanceConfig, **extra: Any) -> str:
-    blob = json.dumps({"config": to_dict(config), **extra}, sort_keys=True, default=str)
-    return hashlib.sha1(blob.encode()).hexdigest()
+    return fingerprint({"config": to_dict(config), **extra})
 
 
 def maintenance_experiment(

@@ -6,16 +6,20 @@ sensor, some a whole car park), so a ratio such as ``mAP / random`` means little
 spread. Both scores of a ratio are recomputed on the *same* resampled images (paired), so what
 the interval measures is how much the comparison, not each score, depends on which images
 were drawn. Percentile intervals, a seeded generator: the same inputs give the same interval.
+
+The same resampling compares two runs on the same images (:func:`mean_difference`: the map
+update's gain of one selection method over another, per evaluation image).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from toolkit.score.metrics import average_precision
+from toolkit.score.ap import average_precision
 
 
 @dataclass(frozen=True)
@@ -33,6 +37,10 @@ class Interval:
     def to_dict(self) -> dict[str, float]:
         return {"value": self.value, "low": self.low, "high": self.high}
 
+    def as_tuple(self) -> tuple[float, float, float]:
+        """``(value, low, high)``."""
+        return self.value, self.low, self.high
+
 
 def format_interval(d: Mapping[str, float] | None) -> str:
     """``value [low, high]`` of an :meth:`Interval.to_dict`, or ``n/a`` for none or NaN."""
@@ -42,12 +50,13 @@ def format_interval(d: Mapping[str, float] | None) -> str:
 
 
 def paired_bootstrap(
-    statistic: Callable[[np.ndarray], float],
+    statistic: Callable[[np.ndarray], Any],
     n_images: int,
     *,
     resamples: int = 1000,
     confidence: float = 0.95,
     seed: int = 0,
+    batched: bool = False,
 ) -> Interval:
     """``statistic(image indices)`` on all images and on ``resamples`` resamples of them.
 
@@ -55,6 +64,10 @@ def paired_bootstrap(
         statistic: maps int64 ``[n_images]`` indices (drawn with replacement) to a float; NaN
             results (a resample without any positive) are left out of the interval.
         n_images: how many images there are.
+        batched: ``statistic`` maps int64 ``[R, n_images]`` indices to ``[R]`` floats instead,
+            and every resample is drawn in one call (``[1, n_images]`` for the value on all
+            images). A vectorised statistic is much faster; the draws differ from the
+            one-resample-at-a-time ones, so a figure keeps the mode it was made with.
     Returns:
         :class:`Interval` (NaN bounds when fewer than 10 resamples gave a number).
     """
@@ -64,16 +77,51 @@ def paired_bootstrap(
             f"{n_images}, {resamples}, {confidence}"
         )
     rng = np.random.default_rng(seed)
-    value = float(statistic(np.arange(n_images)))
-    draws = np.array(
-        [statistic(rng.integers(0, n_images, n_images)) for _ in range(resamples)], dtype=float
-    )
+    if batched:
+        value = float(statistic(np.arange(n_images)[None])[0])
+        indices = rng.integers(0, n_images, size=(resamples, n_images))
+        draws = np.asarray(statistic(indices), dtype=float)
+    else:
+        value = float(statistic(np.arange(n_images)))
+        draws = np.array(
+            [statistic(rng.integers(0, n_images, n_images)) for _ in range(resamples)],
+            dtype=float,
+        )
     draws = draws[np.isfinite(draws)]
     if len(draws) < 10:
         return Interval(value, float("nan"), float("nan"), len(draws))
     tail = 50.0 * (1.0 - confidence)
     low, high = np.percentile(draws, [tail, 100.0 - tail])
     return Interval(value, float(low), float(high), len(draws))
+
+
+def mean_difference(
+    a: np.ndarray,
+    b: np.ndarray,
+    *,
+    resamples: int = 1000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> Interval:
+    """``mean(a - b)``: the gain of ``a`` over ``b`` on the same images, with its interval.
+
+    Args:
+        a, b: float ``[E]`` per-image values of two runs on the same images (e.g. a map
+            update's localization hits, or the mean hits over several random draws).
+    Raises:
+        ValueError: ``a`` and ``b`` are not equal, non-empty ``[E]`` vectors.
+    """
+    d = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
+    if d.ndim != 1 or len(d) == 0:
+        raise ValueError(f"need two equal, non-empty [E] vectors, got {np.shape(a)}, {np.shape(b)}")
+    return paired_bootstrap(
+        lambda idx: d[idx].mean(axis=1),
+        len(d),
+        resamples=resamples,
+        confidence=confidence,
+        seed=seed,
+        batched=True,
+    )
 
 
 def ratio_of_means(

@@ -1,24 +1,13 @@
-"""Scoring change maps against change ground truth: average precision at the cell, region and
-point level, each with the random baseline beside it (DESIGN "Ground truth and scoring").
+"""Scoring change maps against change ground truth: average precision at the cell and region
+level, the truths' agreement and the baselines, each with the random baseline beside it (DESIGN "Ground truth and scoring").
 
 Changed cells are a small fraction of an image (about 1% for parked cars in a 77 m window), so
 an AP means little without its positive rate: every result here carries it, and :func:`render`
 prints ``AP x (random y)``. The positive rate is what random scores are expected to reach in
 all-point AP (up to a small-sample upward bias).
 
-Definitions (numpy only):
-
-- Ranking: scores descending. Tied scores form one *block* that enters the PR curve as a single
-  step, its items counted together, so the order of tied items never matters (the definition
-  of scikit-learn's ``average_precision_score``).
-- :func:`average_precision`: all-point AP ``sum_k (R_k - R_{k-1}) P_k`` over the blocks
-  (the area under the step PR curve). A perfect ranking scores 1; a reversed one (every
-  positive below every negative) at most the positive rate, exactly it if the positives tie.
-- :func:`interpolated_ap` (seed 000): the mean of the interpolated precision
-  ``max{P_k : R_k >= r}`` at ``n_points`` recalls evenly spaced on ``[0, max_recall]`` (51 on
-  ``[0, 0.5]``); a mean, not a sum times the spacing, so a perfect ranking scores 1. A reversed
-  ranking scores exactly the positive rate (its best precision is the final one, P/N).
-- No positive: both APs are NaN (and such images stay out of means).
+The ranking measures (all-point and 51-point AP, PR curves) are :mod:`toolkit.score.ap`;
+point-level rates (live points back-projected to their cells) are :mod:`toolkit.score.points`.
 """
 
 from __future__ import annotations
@@ -26,99 +15,19 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from toolkit.datasets.scan import Scan
-from toolkit.image.bev import BEVConfig, cell_indices
-from toolkit.image.stacks import level_points
-from toolkit.truth.groundtruth import CellTruth, change_magnitude, in_band
+from toolkit.score.ap import average_precision, both_aps, interpolated_ap, precision_recall_curve
+from toolkit.truth.cells import CellTruth, change_magnitude
+
+if TYPE_CHECKING:
+    from toolkit.score.points import PointScores
 
 log = logging.getLogger(__name__)
 
 MaskMode = Literal["keep", "erase"]
-
-
-# ----------------------------------------------------------------------------- AP
-def _ranked(scores: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    scores, labels = np.asarray(scores, dtype=np.float64), np.asarray(labels)
-    if scores.ndim != 1 or labels.shape != scores.shape:
-        raise ValueError(
-            f"scores and labels must be 1-D of one length, got {scores.shape}, {labels.shape}"
-        )
-    if not np.isfinite(scores).all():
-        raise ValueError(f"{int((~np.isfinite(scores)).sum())} scores are NaN or infinite")
-    if labels.dtype != bool and not np.isin(labels, (0, 1)).all():
-        raise ValueError("labels must be boolean (or 0/1)")
-    # The order inside a tie block does not matter (scores are taken per block of equal
-    # scores), so the unstable sort, ~5x faster than the stable one, is exact.
-    order = np.argsort(-scores)
-    return scores[order], labels[order].astype(bool)
-
-
-def _blocks(scores: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per tie block, highest scores first: cumulative true positives, items flagged (both
-    float64 counts) and the block's score."""
-    s, y = _ranked(scores, labels)
-    block_end = np.append(np.flatnonzero(np.diff(s) != 0), len(s) - 1) if len(s) else s[:0]
-    tp = np.cumsum(y)[block_end.astype(np.int64)].astype(np.float64)
-    return tp, block_end + 1.0, s[block_end.astype(np.int64)]
-
-
-def precision_recall_curve(
-    scores: np.ndarray, labels: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Precision, recall and threshold float64 ``[K]`` at each of the ``K`` distinct scores,
-    highest first (flagging every item scoring at least the threshold).
-
-    Args:
-        scores: ``[N]`` finite, higher = more likely changed; labels: bool ``[N]``.
-    Recall is NaN throughout when there is no positive.
-    """
-    tp, flagged, thresholds = _blocks(scores, labels)
-    positives = tp[-1] if len(tp) else 0.0
-    recall = tp / positives if positives else np.full(len(tp), np.nan)
-    return tp / flagged, recall, thresholds
-
-
-def average_precision(scores: np.ndarray, labels: np.ndarray) -> float:
-    """All-point AP (module docstring): ``[N]`` scores and bool labels -> float (NaN if none
-    positive). Summed as ``sum(new positives x precision) / P``, so a perfect ranking gives
-    exactly 1 (``P / P``) rather than a sum of ``1 / P`` steps."""
-    tp, flagged, _ = _blocks(scores, labels)
-    return _all_point_ap(tp, flagged)
-
-
-def _all_point_ap(tp: np.ndarray, flagged: np.ndarray) -> float:
-    if not len(tp) or tp[-1] == 0:
-        return float("nan")
-    return float(np.sum(np.diff(tp, prepend=0.0) * (tp / flagged)) / tp[-1])
-
-
-def interpolated_ap(
-    scores: np.ndarray, labels: np.ndarray, n_points: int = 51, max_recall: float = 0.5
-) -> float:
-    """Seed 000's interpolated AP: mean interpolated precision at ``n_points`` recalls on
-    ``[0, max_recall]`` (module docstring); NaN if none positive."""
-    tp, flagged, _ = _blocks(scores, labels)
-    return _interpolated_ap(tp, flagged, n_points, max_recall)
-
-
-def _interpolated_ap(
-    tp: np.ndarray, flagged: np.ndarray, n_points: int, max_recall: float
-) -> float:
-    if n_points < 1 or not 0.0 <= max_recall <= 1.0:
-        raise ValueError(
-            f"need n_points >= 1 and max_recall in [0, 1], got {n_points}, {max_recall}"
-        )
-    if not len(tp) or tp[-1] == 0:
-        return float("nan")
-    precision, recall = tp / flagged, tp / tp[-1]
-    best_after = np.maximum.accumulate(precision[::-1])[::-1]  # max precision at recall >= R_k
-    grid = np.linspace(0.0, max_recall, n_points)
-    first = np.searchsorted(recall, grid - 1e-12, side="left")  # first block reaching r
-    return float(np.mean(best_after[first]))  # recall reaches 1 at the last block
 
 
 # ----------------------------------------------------------------------------- cell level
@@ -149,7 +58,7 @@ class CellScores:
     cells: Literal["all", "occupied"]
 
 
-def _check_maps(change_maps: np.ndarray, n: int) -> np.ndarray:
+def check_maps(change_maps: np.ndarray, n: int) -> np.ndarray:
     maps = np.asarray(change_maps, dtype=np.float64)
     if maps.ndim != 3 or len(maps) != n:
         raise ValueError(f"change maps must be [B={n}, H, W], got shape {maps.shape}")
@@ -200,7 +109,7 @@ def cell_level(
         cells: ``all`` cells of the image are ranked (seed 000), or only ``occupied`` ones.
         side: ``all`` changes, or only the ``added`` / ``removed`` ones (:func:`scored_cells`).
     """
-    maps = _check_maps(change_maps, len(truths))
+    maps = check_maps(change_maps, len(truths))
     b = len(truths)
     ap, iap, rate = np.full(b, np.nan), np.full(b, np.nan), np.full(b, np.nan)
     rejected = without = 0
@@ -215,9 +124,7 @@ def cell_level(
         if not labels.any():
             without += 1
             continue
-        tp, flagged, _ = _blocks(ranked, labels)  # one sort for both APs
-        ap[i] = _all_point_ap(tp, flagged)
-        iap[i] = _interpolated_ap(tp, flagged, n_points, max_recall)
+        ap[i], iap[i] = both_aps(ranked, labels, n_points, max_recall)
     scored = ~np.isnan(ap)
 
     def mean(x: np.ndarray) -> float:
@@ -256,7 +163,7 @@ def cell_pr_curve(
         ``(precision, recall)`` float64 ``[2K]``: the step curve as a polyline (two points
         per step), so the area under the plotted line (trapezoids) is exactly the mean AP.
     """
-    maps = _check_maps(change_maps, len(truths))
+    maps = check_maps(change_maps, len(truths))
     steps = []
     for m, truth in zip(maps, truths):
         if not truth.accepted:
@@ -363,6 +270,7 @@ class RegionScores:
     labels: np.ndarray
     ratios: np.ndarray
     cr_percent: float
+    scored: np.ndarray
 
 
 def region_level(
@@ -372,6 +280,7 @@ def region_level(
     image_size: int | tuple[int, int],
     truths: Sequence[CellTruth],
     cr_percent: float = 30.0,
+    active: np.ndarray | None = None,
 ) -> RegionScores:
     """AP over masked windows, labelled changed when their evidence region's ratio of changed
     to occupied cells exceeds ``cr_percent`` (seed 001's CR, default 30 %).
@@ -380,8 +289,11 @@ def region_level(
         window_scores: float ``[B, M]`` (higher = the localizer failed more = change).
         windows: int ``[B, M, 4]`` or ``[M, 4]`` image pixels; mode: ``keep`` / ``erase``.
         image_size: the live image's ``H`` or ``(H, W)``; truths: ``B`` :class:`CellTruth`.
+        active: bool ``[B, M]``, the windows to score (e.g. the queries a detection made);
+            default every window. Windows of rejected truths are never scored.
     Returns:
-        :class:`RegionScores`; ``labels`` / ``ratios`` ``[B, M]`` for every window.
+        :class:`RegionScores`; ``labels`` / ``ratios`` ``[B, M]`` for every window, ``scored``
+        bool ``[B, M]`` the windows the AP ranks (in row-major order).
     """
     scores = np.asarray(window_scores, dtype=np.float64)
     if scores.ndim != 2 or len(scores) != len(truths):
@@ -390,124 +302,20 @@ def region_level(
     if ratios.shape != scores.shape:
         raise ValueError(f"window scores {scores.shape} do not match windows {ratios.shape}")
     labels = ratios > cr_percent / 100.0
-    use = np.array([t.accepted for t in truths])
-    s, y = scores[use].ravel(), labels[use].ravel()
+    accepted = np.array([t.accepted for t in truths], dtype=bool)
+    use = accepted[:, None] & (np.ones_like(labels) if active is None else np.asarray(active))
+    s, y = scores[use], labels[use]
     return RegionScores(
         ap=average_precision(s, y),
         interp_ap=interpolated_ap(s, y),
         positive_rate=float(y.mean()) if len(y) else float("nan"),
         windows=len(y),
         positives=int(y.sum()),
-        windows_rejected=int((~use).sum()) * scores.shape[1],
+        windows_rejected=int((~accepted).sum()) * scores.shape[1],
         labels=labels,
         ratios=ratios,
         cr_percent=float(cr_percent),
-    )
-
-
-# ----------------------------------------------------------------------------- point level
-@dataclass(frozen=True)
-class PointScores:
-    """Point-level figures (LiDAR map-cleaning benchmarks' preservation / rejection rates).
-
-    ``changed_found``: changed points whose cell is flagged / changed points; ``static_kept``:
-    static points whose cell is not flagged / static points. Only cells holding points are
-    flagged; random flags of the same ``flagged_fraction`` of those cells reach about
-    ``flagged_fraction`` and ``1 - flagged_fraction``.
-    """
-
-    changed_found: float
-    static_kept: float
-    changed_points: int
-    static_points: int
-    flagged_fraction: float
-    thresholds: np.ndarray
-
-
-def truth_flag_rates(truths: Sequence[CellTruth]) -> np.ndarray:
-    """float ``[B]``: each truth's changed cells / its occupied cells (for ``flag_rates``)."""
-    return np.array([t.changed.sum() / max(int(t.occupied.sum()), 1) for t in truths])
-
-
-def _flags(
-    flat: np.ndarray, occupied: np.ndarray, threshold: float | None, rate: float | None
-) -> tuple[np.ndarray, float]:
-    """Flagged occupied cells of one flattened map and the threshold that flags them.
-
-    Only cells holding points can be flagged: flags on empty cells find no point, and a rate
-    over all cells would flag a tiny blob (changed cells are ~0.2% of a BEV window's cells).
-    """
-    if threshold is not None:
-        return (flat > threshold) & occupied, float(threshold)
-    candidates = np.flatnonzero(occupied)
-    k = round((rate or 0.0) * len(candidates))
-    flags = np.zeros(flat.size, dtype=bool)
-    order = np.argsort(-flat[candidates], kind="stable")  # ties: the lower pixel index first
-    flags[candidates[order[:k]]] = True
-    return flags, float(flat[flags].min()) if k else float("inf")
-
-
-def point_level(
-    change_maps: np.ndarray,
-    scans: Sequence[Scan],
-    point_labels_changed: Sequence[np.ndarray],
-    bev: BEVConfig,
-    *,
-    threshold: float | None = None,
-    flag_rates: Sequence[float] | np.ndarray | None = None,
-    gravity_align: bool = True,
-) -> PointScores:
-    """Back-project each live point in the height band to its change-map cell and count.
-
-    Args:
-        change_maps: float ``[B, H, W]`` over the live images' window (any resolution).
-        scans: the ``B`` live scans; point_labels_changed: bool ``[N_b]`` per scan.
-        bev: the images' BEV config (window, band, offset); points levelled as the images were.
-        threshold: flag cells scoring above it; or
-        flag_rates: ``[B]`` fraction of each map's occupied cells (holding a band point) to
-            flag, highest scores first (ties by pixel index); ``truth_flag_rates(truths)``
-            flags the truth's share of changed among occupied cells.
-    """
-    maps = _check_maps(change_maps, len(scans))
-    if (threshold is None) == (flag_rates is None):
-        raise ValueError("give exactly one of threshold and flag_rates")
-    if len(point_labels_changed) != len(scans):
-        raise ValueError(f"{len(point_labels_changed)} label arrays for {len(scans)} scans")
-    _, h, w = maps.shape
-    if h != w:
-        raise ValueError(f"change maps must be square (BEV windows are), got {h} x {w}")
-    rates = (
-        None if flag_rates is None else np.broadcast_to(np.asarray(flag_rates, float), len(scans))
-    )
-    cell_m = bev.resolution_m if h == bev.size else bev.size * bev.resolution_m / h
-    found = changed = kept = static = flagged_cells = occupied_cells = 0
-    thresholds = np.zeros(len(scans))
-    for b, scan in enumerate(scans):
-        labels = np.asarray(point_labels_changed[b], dtype=bool)
-        if labels.shape != (len(scan.points),):
-            raise ValueError(f"scan {b}: {labels.shape} labels for {len(scan.points)} points")
-        points = level_points(scan.points, scan.pose) if gravity_align else scan.points
-        band = in_band(points, bev)
-        rows, cols, inside = cell_indices(points[band, :2], h, cell_m)
-        pixel = rows[inside] * w + cols[inside]
-        occupied = np.bincount(pixel, minlength=h * w) > 0
-        rate = None if rates is None else float(rates[b])
-        flags, thresholds[b] = _flags(maps[b].ravel(), occupied, threshold, rate)
-        flagged_cells += int(flags.sum())
-        occupied_cells += int(occupied.sum())
-        hit = flags[pixel]
-        is_changed = labels[band][inside]
-        found += int((hit & is_changed).sum())
-        changed += int(is_changed.sum())
-        kept += int((~hit & ~is_changed).sum())
-        static += int((~is_changed).sum())
-    return PointScores(
-        changed_found=found / changed if changed else float("nan"),
-        static_kept=kept / static if static else float("nan"),
-        changed_points=changed,
-        static_points=static,
-        flagged_fraction=flagged_cells / occupied_cells if occupied_cells else float("nan"),
-        thresholds=thresholds,
+        scored=use,
     )
 
 
@@ -563,7 +371,7 @@ def oracle_scores(truth: CellTruth) -> np.ndarray:
     """The geometric oracle: float32 ``[G, G]`` height difference after registration.
 
     ``|live - map|`` MNTH under the truth's own comparison rule (tolerance, visibility;
-    :func:`toolkit.truth.groundtruth.change_magnitude`), so ``truth.changed == oracle > TH`` for data
+    :func:`toolkit.truth.cells.change_magnitude`), so ``truth.changed == oracle > TH`` for data
     truth. It needs the fine registered map that the masked-query method avoids: the upper
     reference beside every result (DESIGN "Ground truth and scoring", baselines); score it
     against exact truth where there is one.

@@ -1,4 +1,4 @@
-"""Map maintenance: halves, selection, evidence, database growth, bootstrap (known answers)."""
+"""Map maintenance: halves, selection, evidence, database growth (known answers)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from diagnosis.update.evaluate import paired_bootstrap, retrieval_hits
+from diagnosis.update.evaluate import retrieval_hits
 from diagnosis.update.halves import Halves, split_halves
 from diagnosis.update.place_evidence import EvidenceConfig, PlaceEvidence, place_evidence
 from diagnosis.update.retrieval import IndexUpdateConfig, updated_index
@@ -258,23 +258,6 @@ class TestDatabaseUpdate:
         assert len(grown) == 5
         assert sorted(grown.xy[grown.item_sessions == "WI", 0].tolist()) == [10.0, 30.0, 40.0]
         assert grown.header["update"] == {"new_session": "2012-03-31", "added": 2, "dropped": 2}
-
-
-class TestBootstrap:
-    def test_known_answers(self) -> None:
-        assert paired_bootstrap(np.ones(20), np.zeros(20)) == (1.0, 1.0, 1.0)
-        assert paired_bootstrap(np.ones(20), np.ones(20)) == (0.0, 0.0, 0.0)
-
-    def test_interval_contains_the_mean_and_is_seeded(self) -> None:
-        rng = np.random.default_rng(1)
-        a, b = rng.random(200) < 0.8, rng.random(200) < 0.6
-        mean, lo, hi = paired_bootstrap(a, b, 500, seed=3)
-        assert lo < mean < hi and mean == pytest.approx(a.mean() - b.mean())
-        assert paired_bootstrap(a, b, 500, seed=3) == (mean, lo, hi)
-
-    def test_shape_error(self) -> None:
-        with pytest.raises(ValueError, match="equal, non-empty"):
-            paired_bootstrap(np.zeros(0), np.zeros(0))
 
 
 def test_selection_registry_matches_the_cli_choices() -> None:

@@ -5,8 +5,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from toolkit.score.bootstrap import paired_bootstrap, pooled_ap_ratio, ratio_of_means
-from toolkit.score.metrics import average_precision
+from toolkit.score.ap import average_precision
+from toolkit.score.bootstrap import (
+    mean_difference,
+    paired_bootstrap,
+    pooled_ap_ratio,
+    ratio_of_means,
+)
 
 
 def test_constant_statistic_has_a_point_interval() -> None:
@@ -65,3 +70,31 @@ def test_bad_arguments() -> None:
         ratio_of_means(np.ones(3), np.ones(4))
     with pytest.raises(ValueError, match="scores and labels"):
         pooled_ap_ratio(np.ones((2, 3)), np.ones((2, 4), bool))
+
+
+class TestMeanDifference:
+    """The gain of one run over another on the same images (the map update's comparison)."""
+
+    def test_known_answers(self) -> None:
+        assert mean_difference(np.ones(20), np.zeros(20)).as_tuple() == (1.0, 1.0, 1.0)
+        assert mean_difference(np.ones(20), np.ones(20)).as_tuple() == (0.0, 0.0, 0.0)
+
+    def test_interval_contains_the_mean_and_is_seeded(self) -> None:
+        rng = np.random.default_rng(1)
+        a, b = rng.random(200) < 0.8, rng.random(200) < 0.6
+        mean, lo, hi = mean_difference(a, b, resamples=500, seed=3).as_tuple()
+        assert lo < mean < hi and mean == pytest.approx(a.mean() - b.mean())
+        assert mean_difference(a, b, resamples=500, seed=3).as_tuple() == (mean, lo, hi)
+
+    def test_draws_all_resamples_at_once(self) -> None:
+        # batched: one [R, E] draw of the seeded generator (the map update's figures).
+        a, b = np.arange(7.0), np.zeros(7)
+        idx = np.random.default_rng(0).integers(0, 7, size=(300, 7))
+        means = a[idx].mean(axis=1)
+        tail = 50.0 * (1.0 - 0.95)
+        iv = mean_difference(a, b, resamples=300)
+        assert (iv.low, iv.high) == tuple(np.percentile(means, [tail, 100.0 - tail]))
+
+    def test_shape_error(self) -> None:
+        with pytest.raises(ValueError, match="equal, non-empty"):
+            mean_difference(np.zeros(0), np.zeros(0))

@@ -1,5 +1,5 @@
-"""Metrics: AP definitions (known values, ties, properties), cell / region / point level on
-hand-made 8 x 8 truths, truth agreement, the oracle and random baselines, rendering."""
+"""Metrics: cell / region level on hand-made 8 x 8 truths, truth agreement, the oracle and
+random baselines, rendering (AP itself: test_ap.py; point level: test_points.py)."""
 
 from __future__ import annotations
 
@@ -10,116 +10,24 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from tests.fixtures.truth import truth
-from toolkit.datasets.scan import Scan
-from toolkit.image.bev import BEVConfig
+from toolkit.score.ap import average_precision
 from toolkit.score.metrics import (
     agreement,
-    average_precision,
     cell_level,
     cell_pr_curve,
-    interpolated_ap,
     oracle_scores,
-    point_level,
-    precision_recall_curve,
     random_scores,
     region_level,
     region_ratios,
     render,
     resample,
     sweep_cr,
-    truth_flag_rates,
     window_cells,
 )
-from toolkit.truth.groundtruth import CellTruth, changed_cells
+from toolkit.truth.cells import CellTruth, changed_cells
 from toolkit.truth.registration import Registration
 
 REJECTED = Registration(np.eye(4), 0.1, 0.3, "icp", False, "fitness 0.100 < min_fitness 0.5")
-
-
-# ----------------------------------------------------------------------------- AP
-def test_ap_known_values() -> None:
-    # Ranked labels 1 0 1 0: precision at the two positives 1/1 and 2/3 -> AP 5/6.
-    s = np.array([0.9, 0.8, 0.7, 0.6])
-    assert average_precision(s, np.array([1, 0, 1, 0])) == pytest.approx(5 / 6)
-    # Ranked 0 1 1 0: blocks (P, R) = (0, 0), (1/2, 1/2), (2/3, 1), (1/2, 1):
-    # AP = 1/2 * 1/2 + 1/2 * 2/3 = 7/12; interpolated precision is 2/3 at every r in [0, 0.5].
-    labels = np.array([0, 1, 1, 0], dtype=bool)
-    assert average_precision(s, labels) == pytest.approx(7 / 12)
-    assert interpolated_ap(s, labels) == pytest.approx(2 / 3)
-    # Ranked 1 0 0 1, VOC-style 11 points on [0, 1]: r = 0..0.5 (6 points) see precision 1,
-    # r = 0.6..1 (5 points) see 1/2 -> (6 + 2.5) / 11. On [0, 0.5] (51 points): 1.
-    labels = np.array([1, 0, 0, 1], dtype=bool)
-    assert interpolated_ap(s, labels, n_points=11, max_recall=1.0) == pytest.approx(8.5 / 11)
-    assert interpolated_ap(s, labels) == 1.0
-    precision, recall, thresholds = precision_recall_curve(s, labels)
-    assert np.allclose(precision, [1, 1 / 2, 1 / 3, 1 / 2]) and np.allclose(recall, [0.5] * 3 + [1])
-    assert np.array_equal(thresholds, s)
-
-
-def test_ties_form_one_block() -> None:
-    # Three tied items holding one of two positives, then the other: blocks (P, R) =
-    # (1/3, 1/2), (2/4, 1) -> AP = 1/2 * 1/3 + 1/2 * 1/2 = 5/12, whatever the tied order.
-    s = np.array([0.5, 0.5, 0.5, 0.1])
-    for labels in ([1, 0, 0, 1], [0, 1, 0, 1], [0, 0, 1, 1]):
-        assert average_precision(s, np.array(labels)) == pytest.approx(5 / 12)
-    precision, recall, thresholds = precision_recall_curve(s, np.array([0, 0, 1, 1]))
-    assert np.allclose(precision, [1 / 3, 1 / 2]) and np.array_equal(thresholds, [0.5, 0.1])
-    assert np.allclose(recall, [0.5, 1.0])
-
-
-def test_no_positive_is_nan_and_bad_input_raises() -> None:
-    assert np.isnan(average_precision(np.ones(3), np.zeros(3, bool)))
-    assert np.isnan(interpolated_ap(np.ones(3), np.zeros(3, bool)))
-    with pytest.raises(ValueError, match="1-D of one length"):
-        average_precision(np.ones(3), np.ones(4, bool))
-    with pytest.raises(ValueError, match="1 scores are NaN or infinite"):
-        average_precision(np.array([0.1, np.nan]), np.array([True, False]))
-    with pytest.raises(ValueError, match="labels must be boolean"):
-        average_precision(np.ones(2), np.array([0, 2]))
-    with pytest.raises(ValueError, match="max_recall in"):
-        interpolated_ap(np.ones(2), np.ones(2, bool), max_recall=1.5)
-
-
-label_arrays = hnp.arrays(bool, st.integers(2, 200)).filter(lambda y: 0 < y.sum() < len(y))
-
-
-@settings(max_examples=60, deadline=None)
-@given(label_arrays, st.integers(0, 2**32 - 1))
-def test_perfect_ranking_scores_one(labels: np.ndarray, seed: int) -> None:
-    noise = np.random.default_rng(seed).random(len(labels))
-    scores = 2.0 * labels + noise  # every positive above every negative
-    assert average_precision(scores, labels) == 1.0
-    assert interpolated_ap(scores, labels) == 1.0
-
-
-@settings(max_examples=60, deadline=None)
-@given(label_arrays, st.integers(0, 2**32 - 1))
-def test_reversed_ranking_scores_at_most_the_positive_rate(labels: np.ndarray, seed: int) -> None:
-    # All-point AP: the k-th positive sits at rank N - P + k with precision k / (N - P + k),
-    # increasing in k up to P / N, so their mean is <= P / N. Interpolated AP: the best
-    # precision at any recall is the last one, P / N, so it equals the positive rate.
-    noise = np.random.default_rng(seed).random(len(labels))
-    scores = -2.0 * labels + noise
-    rate = labels.mean()
-    assert average_precision(scores, labels) <= rate + 1e-12
-    assert interpolated_ap(scores, labels) == pytest.approx(rate, abs=1e-12)
-
-
-@settings(max_examples=60, deadline=None)
-@given(hnp.arrays(np.int64, st.integers(2, 100), elements=st.integers(-20, 20)), st.data())
-def test_monotone_rescaling_changes_nothing(raw: np.ndarray, data: st.DataObject) -> None:
-    labels = data.draw(hnp.arrays(bool, len(raw)))
-    scores = raw.astype(np.float64)
-    for f in (lambda x: 3 * x + 1, lambda x: x**3, lambda x: np.exp(x / 7)):
-        assert average_precision(f(scores), labels) == average_precision(scores, labels) or (
-            not labels.any()
-        )
-        assert interpolated_ap(f(scores), labels) == interpolated_ap(scores, labels) or (
-            not labels.any()
-        )
-    order = np.random.default_rng(0).permutation(len(raw))  # input order does not matter
-    same = average_precision(scores[order], labels[order]) == average_precision(scores, labels)
-    assert same or not labels.any()
 
 
 @settings(max_examples=20, deadline=None)
@@ -307,53 +215,6 @@ def test_region_ratios_equal_brute_force(
         occupied = (t.occupied & region).sum()
         expected = (t.changed & region).sum() / occupied if occupied else 0.0
         assert got[0, m] == pytest.approx(expected)
-
-
-# ----------------------------------------------------------------------------- point level
-def test_point_level_hand_made() -> None:
-    # 4 x 4 image of 1 m cells (row = floor(2 - x), col = floor(2 - y)), identity pose. Points:
-    # cells (0, 0) changed, (1, 1) changed, (2, 2) static, (3, 3) static; one above the band
-    # and one outside the window (ignored). Map: (0, 0) 0.9, (1, 1) 0.1, (2, 2) 0.8.
-    bev = BEVConfig(size=4, resolution_m=1.0)
-    points = np.array(
-        [[1.5, 1.5, 1], [0.5, 0.5, 1], [-0.5, -0.5, 1], [-1.5, -1.5, 1], [0.5, 0.5, 3], [10, 0, 1]],
-        np.float32,
-    )
-    scan = Scan(np.c_[points, np.zeros(6, np.float32)], np.eye(4), 0, "s")
-    labels = np.array([True, True, False, False, True, True])
-    change = np.zeros((1, 4, 4))
-    change[0, 0, 0], change[0, 1, 1], change[0, 2, 2] = 0.9, 0.1, 0.8
-    # Threshold 0.5 flags (0, 0) and (2, 2), 2 of the 4 occupied cells: changed found 1/2,
-    # static kept 1/2.
-    result = point_level(change, [scan], [labels], bev, threshold=0.5)
-    assert (result.changed_found, result.static_kept) == (0.5, 0.5)
-    assert (result.changed_points, result.static_points) == (2, 2)
-    assert result.flagged_fraction == 2 / 4
-    assert render(result).startswith(
-        "changed points found 0.500 (random 0.500), static points kept 0.500"
-    )
-    # Only occupied cells are flagged: (1, 2) scores highest but holds no point.
-    change[0, 1, 2] = 1.0
-    assert point_level(change, [scan], [labels], bev, threshold=0.5).flagged_fraction == 2 / 4
-    # Flag as many cells as a truth with 1 changed of 4 occupied: the top occupied one, (0, 0).
-    top = point_level(change, [scan], [labels], bev, flag_rates=[1 / 4])
-    assert (top.changed_found, top.static_kept, top.thresholds[0]) == (0.5, 1.0, 0.9)
-    # Ties: an all-zero map flags the lowest occupied pixel indices first: (0, 0), (1, 1).
-    tied = point_level(np.zeros((1, 4, 4)), [scan], [labels], bev, flag_rates=[2 / 4])
-    assert tied.changed_found == 1.0 and tied.static_kept == 1.0
-    with pytest.raises(ValueError, match="exactly one of threshold and flag_rates"):
-        point_level(change, [scan], [labels], bev)
-    with pytest.raises(ValueError, match=r"scan 0: \(2,\) labels for 6 points"):
-        point_level(change, [scan], [labels[:2]], bev, threshold=0.5)
-
-
-def test_truth_flag_rates() -> None:
-    changed = np.zeros((8, 8), dtype=bool)
-    changed[0, :4] = True
-    occupied = np.zeros((8, 8), dtype=bool)
-    occupied[:2] = True  # 16 occupied cells, 4 of them changed
-    assert truth_flag_rates([truth(changed, occupied)]).tolist() == [4 / 16]
-    assert truth_flag_rates([truth(changed), truth(~changed)]).tolist() == [1.0, 1.0]
 
 
 # ----------------------------------------------------------------------------- agreement, oracle
