@@ -6,11 +6,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from diagnosis.evidence.study import plot_localizability, plot_window_study
 from toolkit.render.report import Section, Table
 from toolkit.score.bootstrap import format_interval
+
+if TYPE_CHECKING:
+    from diagnosis.demo_results import PairStudy
 
 PRESET_HEADER = [
     "pair",
@@ -56,7 +59,8 @@ def preset_rows(presets: Mapping[str, Any]) -> list[list[str]]:
     return rows
 
 
-def preset_section(metrics: Mapping[str, Any]) -> Section:
+def preset_section(presets: Mapping[str, Any]) -> Section:
+    """The protocol's table of the demo's ``metrics.presets``."""
     return Section(
         "Change detection: the default evidence beside the paper's",
         text=[
@@ -70,11 +74,11 @@ def preset_section(metrics: Mapping[str, Any]) -> Section:
             "live scan occupies, 'removed' the cells it leaves empty (objects gone since the "
             "map: only the map can show them)."
         ],
-        tables=[Table(PRESET_HEADER, preset_rows(metrics.get("presets", {})), "protocol")],
+        tables=[Table(PRESET_HEADER, preset_rows(presets), "protocol")],
     )
 
 
-def study_section(studies: Mapping[str, Mapping[str, Any]], figs: Path) -> Section:
+def study_section(studies: Mapping[str, Mapping[str, PairStudy]], figs: Path) -> Section:
     """Scatter plots and localizability curves of :func:`diagnosis.score.experiments.pair_study`."""
     paths: list[Path] = []
     rows = []
@@ -85,10 +89,10 @@ def study_section(studies: Mapping[str, Mapping[str, Any]], figs: Path) -> Secti
                 figs / f"study_{slug}_{loc}.png",
                 figs / f"localizable_{slug}_{loc}.png",
             )
-            plot_window_study(s["study"], f"{pair}, {loc}: per window", scatter)
-            plot_localizability(s["localizability"], f"{pair}, {loc}", curves)
+            plot_window_study(s.study, f"{pair}, {loc}: per window", scatter)
+            plot_localizability(s.localizability, f"{pair}, {loc}", curves)
             paths += [scatter, curves]
-            c = s["correlations"]
+            c = s.correlations
             keys = ("failure_vs_changed_ratio", "failure_vs_occupancy", "failure_vs_twin_failure")
             rows.append([pair, loc] + [f"{c[k]:+.2f}" for k in keys])
     return Section(

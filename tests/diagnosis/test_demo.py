@@ -7,13 +7,14 @@ from pathlib import Path
 
 import pytest
 
-from diagnosis.demo import demo_config, run_demo
+from diagnosis.demo import DemoResult, demo_config, run_demo
 from diagnosis.report.demo_report import summary_text
 from tests.browser import CHROMIUM, load_page
+from toolkit.core.io import to_json
 
 
 @pytest.fixture(scope="module")
-def demo(tiny_world: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def demo_run(tiny_world: Path, tmp_path_factory: pytest.TempPathFactory) -> DemoResult:
     out = tmp_path_factory.mktemp("demo")
     config = demo_config(
         "quick",
@@ -26,13 +27,40 @@ def demo(tiny_world: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
         budgets=(0.1,),
         multimap=True,
     )
-    run_demo(out, config, progress=False)
-    return out
+    return run_demo(out, config, progress=False)
+
+
+@pytest.fixture(scope="module")
+def demo(demo_run: DemoResult) -> Path:
+    return demo_run.out
+
+
+def test_stages_record_the_run_folders_each_step_began(tmp_path: Path) -> None:
+    from diagnosis.demo import Stages
+    from toolkit.core.runfolder import open_run
+
+    def step() -> int:
+        with open_run(tmp_path / "r", "test", {"a": 1}) as run:
+            if not run.done:
+                run.begin()
+                (tmp_path / "r" / "x.txt").write_text("x")
+                run.commit()
+        return 7
+
+    stages = Stages()
+    assert stages.run("make", step) == 7 and stages.run("make", step) == 7
+    assert [(s.name, s.begun, s.up_to_date) for s in stages.runs] == [
+        ("make", (tmp_path / "r",), False),  # computed
+        ("make", (), True),  # up to date: read back
+    ]
+    assert list(stages.seconds) == ["make"]
 
 
 @pytest.mark.slow
-def test_demo_writes_report_metrics_and_figures(demo: Path) -> None:
-    metrics = json.loads((demo / "metrics.json").read_text())
+def test_demo_writes_report_metrics_and_figures(demo_run: DemoResult, demo: Path) -> None:
+    text = (demo / "metrics.json").read_text()
+    assert text == to_json(demo_run.metrics.to_dict())  # the typed results are what it holds
+    metrics = json.loads(text)
     assert set(metrics["pairs"]) == {"WI->SP", "SP->SU"}
     for pair in metrics["pairs"].values():
         for localizer in ("classifier", "retrieval"):
@@ -44,15 +72,19 @@ def test_demo_writes_report_metrics_and_figures(demo: Path) -> None:
         assert a["images"] > 0 and a["f1"] > 2 * a["chance_f1"]
     assert (demo / "config.json").exists()
     assert len(list((demo / "figures").glob("*.png"))) >= 10
-    assert "WI->SP" in summary_text(metrics)
+    assert "WI->SP" in summary_text(demo_run.metrics)
 
 
 @pytest.mark.slow
-def test_rerun_skips_finished_stages(demo: Path, tiny_world: Path) -> None:
+def test_rerun_skips_finished_stages(demo_run: DemoResult, demo: Path) -> None:
+    first = {s.name for s in demo_run.stages if not s.up_to_date}
+    assert {"train classifier", "train descriptor", "diagnose"} <= first
     config = json.loads((demo / "config.json").read_text())
     result = run_demo(demo, demo_config("full", **config), progress=False)
-    # Everything was up to date: no training, no detection, only the report again.
-    assert result.seconds["train classifier"] < 15 and result.seconds["diagnose"] < 30
+    # Everything was up to date: no stage began a run folder (no training, no detection, no
+    # index), only the report was written again.
+    assert [(s.name, s.begun) for s in result.stages if not s.up_to_date] == []
+    assert {"simulate", "train classifier", "diagnose", "report"} <= {s.name for s in result.stages}
 
 
 @pytest.mark.slow

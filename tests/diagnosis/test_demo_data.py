@@ -69,11 +69,11 @@ def test_a_real_nclt_root_runs_on_the_data_truth(tiny_world: Path, tmp_path: Pat
     )  # fmt: skip
     result = run_demo(tmp_path / "demo", config, progress=False)
     metrics = result.metrics
-    assert metrics["truth"] == "data" and metrics["world"]["simulated"] is False
+    assert metrics.truth == "data" and metrics.world.simulated is False
     assert not (root / "sim").exists()
-    scores = metrics["pairs"]["WI->SP"]
+    scores = metrics.pairs["WI->SP"]
     assert set(scores["classifier"]) == {"data"}
     cell = scores["classifier"]["data"]["cell"]
     assert cell["map"] > cell["positive_rate"]  # better than random on the data truth
-    assert metrics["comparison"]["WI->SP"]["retrieval"]["cell_map"] > 0
+    assert metrics.comparison["WI->SP"]["retrieval"]["cell_map"] > 0
     assert result.report.exists()

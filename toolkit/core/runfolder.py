@@ -58,6 +58,8 @@ LOCK = ".lock"
 #: checkpoints) are checked by size, their content being pinned by the key that made them.
 HASH_LIMIT = 8 << 20
 Overwrite = bool | Literal["stale"]
+#: The lists of the open :func:`watch_begun` blocks (each gets every folder that begins).
+_WATCHERS: list[list[Path]] = []
 
 
 def fingerprint(key: Any) -> str:
@@ -266,6 +268,8 @@ class Run:
         """Mark the folder incomplete (readers refuse it) before changing any file."""
         self._write({"complete": False})
         self.begun = True
+        for begun in _WATCHERS:
+            begun.append(self.folder)
         self.done = False
 
     def commit(self, files: Iterable[str] | None = None, **extra: Any) -> dict[str, Any]:
@@ -291,6 +295,18 @@ class Run:
         manifest.update(fields)
         write_json(self.folder / MANIFEST, manifest)
         return manifest
+
+
+@contextlib.contextmanager
+def watch_begun() -> Iterator[list[Path]]:
+    """The folders whose run :meth:`Run.begin` marks while the block runs, in order: what a
+    pipeline stage computed afresh (empty: every result it needed was up to date)."""
+    begun: list[Path] = []
+    _WATCHERS.append(begun)
+    try:
+        yield begun
+    finally:
+        del _WATCHERS[next(k for k, w in enumerate(_WATCHERS) if w is begun)]
 
 
 def _refusal(folder: Path, kind: str, why: str) -> ConfigError:

@@ -1,69 +1,73 @@
-"""The demo report's figures draw the numbers its tables print."""
+"""The demo report: one builder per section, each reading the typed metrics."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
-
-import numpy as np
-import pytest
+from typing import Any, cast
 
 import diagnosis.report.demo_report as demo_report
-from diagnosis.change.detect import Detection
-from diagnosis.score.experiments import PairResult
-from diagnosis.score.scoring import score_detection
-from tests.fixtures.truth import truth
+from diagnosis.demo_results import DemoMetrics, PairSweeps, WorldRecord
+from toolkit.image.preprocess import PreprocessResult
+from toolkit.sim.realism import RealismStats
 
 
-def _detection(maps: np.ndarray) -> Detection:
-    """Change maps with one whole-image query per image (what region scores read)."""
-    n, h, w = maps.shape
-    arrays = {k: np.ones((n, 1)) for k in Detection.ARRAYS}
-    windows = np.tile(np.array([0, 0, h, w]), (n, 1, 1))
-    arrays.update(maps=maps, image_ids=np.arange(n), windows=windows, active=np.ones((n, 1), bool))
-    return Detection(**arrays, mode="keep", meta={})
-
-
-def test_pr_figure_area_is_the_reported_cell_map(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """Regression: the cell-level PR figure drew the classifier, retrieval and random curves
-    flat at precision ~0 while the table beside it reported a cell mAP of 0.22-0.27 (the
-    figure pooled all images' cells, over all cells, against a rate over all cells)."""
-    rng = np.random.default_rng(0)
-    truths = [truth(rng.random((16, 16)) < 0.1, rng.random((16, 16)) < 0.5) for _ in range(4)]
-    changed = np.stack([t.changed for t in truths]).astype(float)
-    pair = PairResult("2012-01-22", "2012-03-31", np.arange(4), truths={"exact": truths})
-    # Informative maps whose scale differs per image (as change maps' do), and noise.
-    scale = np.array([1.0, 10.0, 100.0, 1000.0])[:, None, None]
-    maps = {
-        "classifier": (changed + rng.random(changed.shape)) * scale,
-        "retrieval": rng.random(changed.shape),
+def _scores(cell_map: float, cell_rate: float) -> dict[str, Any]:
+    return {
+        "localizer_top1": 0.5,
+        "cell": {"map": cell_map, "positive_rate": cell_rate},
+        "region": {"ap": 0.4, "positive_rate": 0.0},
     }
-    for name, m in maps.items():
-        pair.detections[name] = _detection(m)
-        pair.scores[name] = {"exact": score_detection(pair.detections[name], truths)}
-
-    drawn: dict[str, Any] = {}
-    monkeypatch.setattr(
-        demo_report,
-        "plot_pr_curves",
-        lambda curves, title, rate, path: drawn.update(curves=curves, rate=rate),
-    )
-    assert demo_report._pr_figure(pair, "exact", tmp_path / "pr.png") is not None
-    for name in maps:
-        precision, recall = drawn["curves"][name]
-        cell = pair.scores[name]["exact"]["cell"]
-        assert np.trapezoid(precision, recall) == pytest.approx(cell["map"])
-        assert drawn["rate"] == pytest.approx(cell["positive_rate"])
-    assert pair.scores["classifier"]["exact"]["cell"]["map"] > 0.5  # far above the noise
 
 
-def test_pr_figure_is_written(tmp_path: Path) -> None:
-    rng = np.random.default_rng(1)
-    truths = [truth(rng.random((8, 8)) < 0.2) for _ in range(2)]
-    pair = PairResult("2012-01-22", "2012-03-31", np.arange(2), truths={"exact": truths})
-    pair.detections["classifier"] = _detection(rng.random((2, 8, 8)))
-    pair.scores["classifier"] = {"exact": score_detection(pair.detections["classifier"], truths)}
-    path = demo_report._pr_figure(pair, "exact", tmp_path / "pr.png")
-    assert path is not None and path.stat().st_size > 1000
+def _metrics(**fields: Any) -> DemoMetrics:
+    base: dict[str, Any] = {
+        "world": WorldRecord("/data/world", simulated=True, size="tiny", seed=0),
+        "realism": [],
+        "truth": "exact",
+        "localization": {},
+        "pairs": {"WI->SP": {"classifier": {"exact": _scores(0.3, 0.1)}}},
+        "presets": {},
+        "study": {},
+        "sweeps": {"WI->SP": PairSweeps()},
+        "comparison": {},
+        "truth_agreement": {},
+        "multimap": None,
+        "maintenance": None,
+        "seconds": {"simulate": 1.5},
+    }
+    return DemoMetrics(**{**base, **fields})
+
+
+def test_results_rows_put_each_ap_beside_random() -> None:
+    # cell mAP 0.3 at a positive rate 0.1: 3x random; a region rate of 0 has no ratio.
+    rows = demo_report.results_rows(_metrics())
+    expected = ["WI->SP", "classifier", "0.500", "0.300", "0.100", "3.000", "0.400", "0.000"]
+    assert rows == [[*expected, "n/a", "n/a"]]
+    assert demo_report.results_rows(_metrics(), "data") == []  # no pair scored on it
+    assert "WI->SP" in demo_report.summary_text(_metrics())
+
+
+def test_realism_section_reads_the_typed_rows(tmp_path: Path) -> None:
+    row = RealismStats("real (NCLT)", "HDL-32E", 12, 31234.4, {"cpu": 0.1234, "wide": 0.05},
+                       {"cpu": 0.0, "wide": 0.0}, (), None, 14.56)  # fmt: skip
+    r = demo_report.ReportInputs(_metrics(realism=[row]), [], _no_stacks(), tmp_path, tmp_path)
+    section = demo_report._realism_section(r)
+    assert section.tables[0].rows == [
+        ["real (NCLT)", "HDL-32E", "12", "31,234", "12.34%", "5.00%", "14.6"]
+    ]
+    assert section.figures == []  # no realism.png drawn
+
+
+def _no_stacks() -> PreprocessResult:
+    return cast(PreprocessResult, None)  # no pair: the sections with figures of pairs are empty
+
+
+def test_a_section_the_run_has_nothing_for_is_left_out(tmp_path: Path) -> None:
+    metrics = _metrics(world=WorldRecord("/data/nclt", simulated=False))
+    path = demo_report.write_demo_report(tmp_path, _no_stacks(), [], metrics, tmp_path / "data")
+    page = path.read_text()
+    for title in ("Results", "The world", "Realism", "Localization", "Run"):
+        assert f"<h2>{title}</h2>" in page
+    for title in ("Why masked queries fail", "Multi-map mutual diagnosis", "Map maintenance"):
+        assert title not in page  # no study, multi-map or maintenance in this run
+    assert "dataset /data/nclt (NCLT layout)" in page and "<td>simulate</td><td>1.5</td>" in page
