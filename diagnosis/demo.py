@@ -15,8 +15,6 @@ the report in :mod:`diagnosis.report.demo_report`.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
 import time
 from collections.abc import Callable
@@ -39,7 +37,7 @@ from retrieval.train import descriptor_config, train_descriptor
 from toolkit.core.config import check_fields, from_dict, param, replace, to_dict
 from toolkit.core.errors import ConfigError
 from toolkit.core.io import write_json
-from toolkit.core.runfolder import open_run, watch_begun
+from toolkit.core.runfolder import fingerprint, open_run, watch_begun
 from toolkit.image.preprocess import PreprocessResult, preprocess
 from toolkit.learn.training import TrainConfig
 from toolkit.score.metrics import agreement
@@ -391,5 +389,4 @@ def _diagnose_pairs(
 def keyed(runs: Path, name: str, config: Any) -> Path:
     """``runs/<name>-<hash of the config>``: a changed configuration trains afresh beside the
     old run instead of refusing to resume it; an unchanged one resumes or skips."""
-    digest = hashlib.sha1(json.dumps(to_dict(config), sort_keys=True).encode()).hexdigest()
-    return runs / f"{name}-{digest[:8]}"
+    return runs / f"{name}-{fingerprint(to_dict(config))[:8]}"
