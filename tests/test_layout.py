@@ -19,8 +19,6 @@ MAX_LINES = 400
 OVER_LIMIT: set[str] = {
     "diagnosis/demo.py",
     "diagnosis/report/demo_report.py",
-    "toolkit/score/metrics.py",
-    "toolkit/truth/groundtruth.py",
     # over the limit and not yet being split (found when this test was written):
     "toolkit/learn/training.py",
 }
