@@ -33,7 +33,7 @@ from toolkit.core.config import check_fields, param, replace, to_dict
 from toolkit.core.errors import ConfigError, DatasetError
 from toolkit.core.runfolder import Overwrite, file_digest, open_run
 from toolkit.image.places import PlaceTable
-from toolkit.image.stacks import ImageStack
+from toolkit.image.stacks import ImageStack, float_batches
 from toolkit.learn.inputs import places_record, stack_inputs
 from toolkit.learn.splits import SplitConfig, map_splits
 
@@ -52,10 +52,11 @@ def embed_stack_images(
     from tqdm.auto import tqdm
 
     out = []
+    batches = float_batches(stack, indices, batch_size)
+    total = -(-len(indices) // batch_size)
     with torch.no_grad():
-        for s in tqdm(range(0, len(indices), batch_size), desc="embed", disable=not progress):
-            images = torch.from_numpy(stack.float_images(np.asarray(indices[s : s + batch_size])))
-            out.append(embed(images).detach().float().cpu().numpy())
+        for _, images in tqdm(batches, desc="embed", total=total, disable=not progress):
+            out.append(embed(torch.from_numpy(images)).detach().float().cpu().numpy())
     if not out:
         raise DatasetError(f"{stack.path}: no images to embed")
     return np.concatenate(out)
@@ -208,9 +209,8 @@ def stack_neighbours(
         ``(distances [N, K], place columns [N, K])`` (column -1: no neighbour / no place).
     """
     d_all, c_all = [], []
-    for s in range(0, len(indices), localizer.batch_size):
-        chunk = np.asarray(indices[s : s + localizer.batch_size])
-        d, idx = localizer.neighbours(torch.from_numpy(stack.float_images(chunk)))
+    for _, images in float_batches(stack, indices, localizer.batch_size):
+        d, idx = localizer.neighbours(torch.from_numpy(images))
         d_all.append(d)
         c_all.append(localizer.columns(idx))
     if not d_all:

@@ -15,7 +15,7 @@ import torch
 from diagnosis.localizer.protocol import Localizer, place_columns
 from retrieval.index import DescriptorIndex
 from retrieval.localizer import RetrievalLocalizer
-from toolkit.image.stacks import ImageStack
+from toolkit.image.stacks import ImageStack, float_batches
 
 
 def metric_name(localizer: Localizer, radius_m: float = 5.0) -> str:
@@ -42,9 +42,8 @@ def localized(
 ) -> np.ndarray:
     """bool ``[E]``: which stack images ``indices`` the localizer localizes (module doc)."""
     out = []
-    for s in range(0, len(indices), batch_size):
-        chunk = np.asarray(indices[s : s + batch_size])
-        images = torch.from_numpy(stack.float_images(chunk))
+    for chunk, batch in float_batches(stack, indices, batch_size):
+        images = torch.from_numpy(batch)
         if isinstance(localizer, RetrievalLocalizer):
             z = localizer.descriptors(images)
             out.append(retrieval_hits(localizer.index, z, stack.xy[chunk], radius_m))
@@ -52,4 +51,3 @@ def localized(
             columns = place_columns(localizer.places, stack.places[chunk])
             out.append((localizer.predict(images).argmax(1) == columns).numpy())
     return np.concatenate(out) if out else np.zeros(0, dtype=bool)
-

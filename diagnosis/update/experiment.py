@@ -4,7 +4,8 @@ For one (map, new season) pair and one localizer: localization on the evaluation
 no update, with ``all`` (every update-half image: the ceiling), and with each selection
 method at each budget (``random`` over several seeded draws). Every update sees only the
 update half (:mod:`diagnosis.update.halves`); the diagnosis is gathered once and reused by
-every budget. Results per arm (its per-image hits) are cached in ``out/arms.json``, so a
+every budget; each arm is :func:`diagnosis.update.pipeline.update_step`, the step ``mapdiag
+update`` runs. Results per arm (its per-image hits) are cached in ``out/arms.json``, so a
 rerun skips finished arms and an interrupted one resumes; a classifier arm's checkpoints
 are removed once its hits are recorded (the experiment keeps the numbers, ``mapdiag update``
 the model). :class:`MaintenanceResult` gives accuracies, the recovered fraction of the
@@ -14,7 +15,6 @@ ceiling's gain, and paired-bootstrap intervals of one method's gain over another
 from __future__ import annotations
 
 import logging
-import shutil
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,13 +24,11 @@ import numpy as np
 
 from diagnosis.change.detect import Detection
 from diagnosis.localizer.protocol import Localizer
-from diagnosis.update.classifier import ClassifierUpdateConfig, ClassifierUpdater
-from diagnosis.update.evaluate import localized, metric_name, retrieval_hits
-from diagnosis.update.halves import split_halves
-from diagnosis.update.place_evidence import PlaceEvidence, place_evidence
-from diagnosis.update.retrieval import IndexUpdateConfig, updated_index
-from diagnosis.update.selection import SelectConfig, Selection, select_images
-from retrieval.index_map import embed_stack_images
+from diagnosis.update.classifier import ClassifierUpdateConfig
+from diagnosis.update.evaluate import metric_name
+from diagnosis.update.pipeline import diagnose, update_run, update_step
+from diagnosis.update.retrieval import IndexUpdateConfig
+from diagnosis.update.selection import SelectConfig
 from retrieval.localizer import RetrievalLocalizer
 from toolkit.core.config import param, replace, to_dict
 from toolkit.core.io import read_json, write_json
@@ -234,17 +232,13 @@ def maintenance_experiment(
     """
     config = config or MaintenanceConfig()
     out = Path(out)
-    stack = stacks.stacks[new_session]
-    halves = split_halves(stack, config.eval_traversals)
     kind = "retrieval" if isinstance(localizer, RetrievalLocalizer) else "classifier"
-    evidence = place_evidence(
-        localizer,
-        stack,
-        halves.update,
-        config.selection.evidence,
-        others=others,
-        detection=detection,
-    )
+    diagnosis = diagnose(
+        localizer, stacks.stacks[new_session], config.eval_traversals, config.selection.evidence,
+        others=others, detection=detection,
+    )  # fmt: skip
+    halves, evidence = diagnosis.halves, diagnosis.evidence
+    assert evidence is not None  # needed=True
     radius = config.selection.evidence.radius_m
     key = _key(
         config,
@@ -257,19 +251,24 @@ def maintenance_experiment(
     path = out / "arms.json"
     saved = read_json(path) if path.exists() else {}
     done: dict[str, Any] = saved.get("arms", {}) if saved.get("key") == key else {}
-    run = _arm_runner(
-        stacks, localizer, new_session, halves, config, checkpoint, out, radius, progress
-    )
-    arms = []
+    run = update_run(
+        stacks, localizer, new_session, halves, checkpoint, config.classifier, config.database,
+        radius, where=lambda name: out / "runs" / name, keep=False, progress=progress,
+    )  # fmt: skip
+    arms: list[Arm] = []
     for method, budget, draw in _arm_plan(config):
         name = f"{method}-{budget:g}-{draw}"
         if name not in done:
-            selection = _select(
-                halves, stack.places, evidence, config.selection, method, budget, draw
-            )
-            hits = run(selection, name)
-            n_images = 0 if selection is None else len(selection.indices)
-            n_places = 0 if selection is None else len(selection.places)
+            if method == "none":
+                hits, n_images, n_places = run(None, name), 0, 0
+            else:
+                # the plan starts with the none arm: the localization before any update
+                step = update_step(
+                    diagnosis, _arm_selection(config.selection, method, budget, draw), run,
+                    name=name, before=arms[0].hits,
+                )  # fmt: skip
+                hits, n_images = step.after, len(step.selection.indices)
+                n_places = len(step.selection.places)
             done[name] = Arm(method, budget, draw, n_images, n_places, hits).to_dict()
             write_json(path, {"key": key, "arms": done})
             log.info("%s %s: %s %.3f", kind, name, metric_name(localizer, radius), hits.mean())
@@ -287,62 +286,8 @@ def maintenance_experiment(
     )
 
 
-def _select(
-    halves: Any,
-    stack_places: np.ndarray,
-    evidence: PlaceEvidence,
-    base: SelectConfig,
-    method: str,
-    budget: float,
-    draw: int,
-) -> Selection | None:
-    if method == "none":
-        return None
-    cfg = replace(
+def _arm_selection(base: SelectConfig, method: str, budget: float, draw: int) -> SelectConfig:
+    """The selection of one arm: ``method`` at ``budget``, seeded per draw."""
+    return replace(
         base, select=method, budget=min(max(budget, 1e-9), 1.0), seed=base.seed * 1000 + draw
     )
-    return select_images(halves, cfg, stack_places, evidence)
-
-
-def _arm_runner(
-    stacks: PreprocessResult,
-    localizer: Localizer,
-    new_session: str,
-    halves: Any,
-    config: MaintenanceConfig,
-    checkpoint: str | Path | None,
-    out: Path,
-    radius: float,
-    progress: bool,
-) -> Any:
-    """``run(selection or None, name) -> hits [E]`` for this localizer (state shared by arms)."""
-    stack = stacks.stacks[new_session]
-    if isinstance(localizer, RetrievalLocalizer):
-        vectors = localizer.index.vectors()
-        z = np.zeros((len(stack), localizer.index.dim), np.float32)
-        z[halves.update] = embed_stack_images(localizer.embed, stack, halves.update)
-        z_eval = embed_stack_images(localizer.embed, stack, halves.evaluate)
-        xy_eval = stack.xy[halves.evaluate]
-
-        def run_retrieval(selection: Selection | None, name: str) -> np.ndarray:
-            index = localizer.index
-            if selection is not None:
-                sel = selection.indices
-                index = updated_index(index, z[sel], stack, sel, config.database, vectors=vectors)
-            return retrieval_hits(index, z_eval, xy_eval, radius)
-
-        return run_retrieval
-    if checkpoint is None:
-        raise ValueError("the classifier experiment needs the map classifier's checkpoint")
-    updater = ClassifierUpdater(stacks, checkpoint, config.classifier)
-
-    def run_classifier(selection: Selection | None, name: str) -> np.ndarray:
-        if selection is None:
-            return localized(localizer, stack, halves.evaluate, radius)
-        run_dir = out / "runs" / name
-        fit = updater.update(new_session, selection.indices, run_dir, progress=progress)
-        hits = updater.localized(fit.last_path, new_session, halves.evaluate)
-        shutil.rmtree(run_dir, ignore_errors=True)
-        return hits
-
-    return run_classifier

@@ -15,22 +15,30 @@ other stacks, a database not of the map session, of another descriptor or of ano
 stack: refused by name, :mod:`diagnosis.update.inputs`), and the run records their content
 ids (the stacks, the detection, the database, the other maps' classifiers): an input
 rewritten at the same path makes the result stale, so the rerun recomputes it.
+
+The step itself is one orchestration, shared with the maintenance experiment
+(:mod:`diagnosis.update.experiment`, which runs it once per arm): :func:`diagnose` (halves ->
+place evidence), then :func:`update_step` (select -> localize before -> update -> localize
+after) with the localizer's update from :func:`update_run`.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
+import shutil
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
+
+import numpy as np
 
 from diagnosis.change.detect import Detection, localizer_identity
 from diagnosis.localizer.maps import classifier_for_session, index_for_session, load_localizer
 from diagnosis.localizer.protocol import Localizer
 from diagnosis.update.classifier import ClassifierUpdateConfig, ClassifierUpdater
-from diagnosis.update.evaluate import localized, metric_name
-from diagnosis.update.halves import split_halves
+from diagnosis.update.evaluate import localized, metric_name, retrieval_hits
+from diagnosis.update.halves import Halves, split_halves
 from diagnosis.update.inputs import (
     check_detection,
     check_index,
@@ -38,15 +46,17 @@ from diagnosis.update.inputs import (
     index_identity,
     stacks_identity,
 )
-from diagnosis.update.place_evidence import place_evidence
+from diagnosis.update.place_evidence import EvidenceConfig, PlaceEvidence, place_evidence
 from diagnosis.update.retrieval import IndexUpdateConfig, update_retrieval
-from diagnosis.update.selection import SelectConfig, select_images
+from diagnosis.update.selection import SelectConfig, Selection, select_images
+from retrieval.index_map import embed_stack_images
 from retrieval.localizer import RetrievalLocalizer
 from toolkit.core.config import param, to_dict
 from toolkit.core.errors import ConfigError
 from toolkit.core.io import read_json, write_json
 from toolkit.core.runfolder import file_digest, open_run
 from toolkit.image.preprocess import PreprocessResult, open_stacks
+from toolkit.image.stacks import ImageStack
 
 log = logging.getLogger(__name__)
 
@@ -213,39 +223,32 @@ def _update(
 ) -> dict[str, Any]:
     """The steps of :func:`update_map` inside its run folder; returns the metrics written."""
 
-    stack = stacks.stacks[new_session]
-    halves = split_halves(stack, config.eval_traversals)
     loc, source = map_localizer(
         stacks, localizer, checkpoint, map_session, out, index=index, device=device,
         progress=progress,
     )  # fmt: skip
     sel_cfg = config.selection
-    evidence = (
-        place_evidence(
-            loc, stack, halves.update, sel_cfg.evidence, others=others, detection=detection
-        )
-        if sel_cfg.select == "diagnosis"
-        else None
-    )
-    selection = select_images(halves, sel_cfg, stack.places, evidence)
+    diagnosis = diagnose(
+        loc, stacks.stacks[new_session], config.eval_traversals, sel_cfg.evidence,
+        others=others, detection=detection, needed=sel_cfg.select == "diagnosis",
+    )  # fmt: skip
+    halves, evidence = diagnosis.halves, diagnosis.evidence
+    radius = sel_cfg.evidence.radius_m
+    run = update_run(
+        stacks, loc, new_session, halves, source, config.classifier, config.database, radius,
+        where=lambda _: target if isinstance(loc, RetrievalLocalizer) else out / "classifier",
+        keep=True,
+        # the map stack the database was made from, for a later update of this one
+        record={"map_stack": stacks.stacks[map_session].content},
+        device=device,
+        progress=progress,
+    )  # fmt: skip
+    step = update_step(diagnosis, sel_cfg, run)
+    selection = step.selection
     write_json(
         out / "selection.json",
         {**selection.to_dict(), "evidence": evidence.to_dict() if evidence else None},
     )
-    radius = sel_cfg.evidence.radius_m
-    before = localized(loc, stack, halves.evaluate, radius)
-    if isinstance(loc, RetrievalLocalizer):
-        # the map stack the database was made from, for a later update of this one
-        made_from = {"map_stack": stacks.stacks[map_session].content}
-        updated: Localizer = update_retrieval(
-            loc, stack, selection.indices, target, config.database, record=made_from
-        )
-    else:
-        fit = ClassifierUpdater(stacks, source, config.classifier).update(
-            new_session, selection.indices, out / "classifier", progress=progress
-        )
-        updated = load_localizer("classifier", fit.last_path, device=device)[0]
-    after = localized(updated, stack, halves.evaluate, radius)
     metrics = {
         "select": selection.method,
         "budget": selection.budget,
@@ -257,8 +260,165 @@ def _update(
         "new_session": new_session,
         "localizer": localizer,
         "metric": metric_name(loc, radius),
-        "before": float(before.mean()),
-        "after": float(after.mean()),
+        "before": float(step.before.mean()),
+        "after": float(step.after.mean()),
     }
     write_json(out / "metrics.json", metrics)
     return metrics
+
+
+# ---------------------------------------------------------------- the step, for one or many updates
+#: ``(selection or None, name) -> bool [E]``: localization on the evaluation half after an
+#: update with ``selection`` (None: the map as it is); ``name`` names the update (its folder).
+UpdateRun = Callable[[Selection | None, str], np.ndarray]
+
+
+@dataclass(frozen=True)
+class Diagnosis:
+    """The new season's halves and the diagnosis of its update half (None when not needed)."""
+
+    stack: ImageStack
+    halves: Halves
+    evidence: PlaceEvidence | None
+
+
+@dataclass(frozen=True)
+class UpdateStep:
+    """One update: the images it took and the evaluation half's hits (bool ``[E]``) before
+    and after it."""
+
+    selection: Selection
+    before: np.ndarray
+    after: np.ndarray
+
+
+def diagnose(
+    localizer: Localizer,
+    stack: ImageStack,
+    eval_traversals: int,
+    config: EvidenceConfig,
+    *,
+    others: Mapping[str, Localizer] | None = None,
+    detection: Detection | None = None,
+    needed: bool = True,
+) -> Diagnosis:
+    """The first steps of an update: the new season's halves, then the place evidence on the
+    update half (``needed``: only selection by diagnosis reads it)."""
+    halves = split_halves(stack, eval_traversals)
+    evidence = (
+        place_evidence(localizer, stack, halves.update, config, others=others, detection=detection)
+        if needed
+        else None
+    )
+    return Diagnosis(stack, halves, evidence)
+
+
+def update_step(
+    diagnosis: Diagnosis,
+    config: SelectConfig,
+    run: UpdateRun,
+    *,
+    name: str = "",
+    before: np.ndarray | None = None,
+) -> UpdateStep:
+    """Select -> localize before -> update -> localize after: what ``mapdiag update`` runs
+    once (:func:`update_map`) and the maintenance experiment once per arm
+    (:func:`diagnosis.update.experiment.maintenance_experiment`).
+
+    Args:
+        run: the localizer's update and measurement (:func:`update_run`).
+        name: the update's name (its folder, for ``run``).
+        before: the hits without an update when already measured (the experiment's ``none``
+            arm); measured by ``run`` otherwise.
+    """
+    selection = select_images(diagnosis.halves, config, diagnosis.stack.places, diagnosis.evidence)
+    before = run(None, "none") if before is None else before
+    return UpdateStep(selection, before, run(selection, name))
+
+
+def update_run(
+    stacks: PreprocessResult,
+    localizer: Localizer,
+    new_session: str,
+    halves: Halves,
+    checkpoint: str | Path | None,
+    classifier: ClassifierUpdateConfig,
+    database: IndexUpdateConfig,
+    radius: float,
+    *,
+    where: Callable[[str], Path],
+    keep: bool,
+    record: Mapping[str, Any] | None = None,
+    device: str = "auto",
+    progress: bool = False,
+) -> UpdateRun:
+    """How ``localizer`` is updated and measured, for :func:`update_step`.
+
+    Args:
+        checkpoint: the map classifier's (retrieval: unused).
+        where: an update's name -> its folder (the classifier's fine-tuning run; the
+            retrieval database, when kept).
+        keep: ``mapdiag update``: each update is kept at ``where(name)`` (a database with
+            ``record`` in its header) and measured as loaded (on ``device``). Otherwise (the
+            experiment, many updates of one map): the update-half and evaluation images are
+            embedded once (retrieval) or the body features cached once (a head-only
+            classifier update), each update is measured from them and not kept.
+    """
+    stack = stacks.stacks[new_session]
+    if isinstance(localizer, RetrievalLocalizer):
+        return _retrieval_run(localizer, stack, halves, database, radius, where, keep, record)
+    if checkpoint is None:
+        raise ValueError("the classifier experiment needs the map classifier's checkpoint")
+    updater = ClassifierUpdater(stacks, checkpoint, classifier)
+
+    def run_classifier(selection: Selection | None, name: str) -> np.ndarray:
+        if selection is None:
+            return localized(localizer, stack, halves.evaluate, radius)
+        folder = where(name)
+        fit = updater.update(new_session, selection.indices, folder, progress=progress)
+        if keep:
+            updated = load_localizer("classifier", fit.last_path, device=device)[0]
+            return localized(updated, stack, halves.evaluate, radius)
+        hits = updater.localized(fit.last_path, new_session, halves.evaluate)
+        shutil.rmtree(folder, ignore_errors=True)
+        return hits
+
+    return run_classifier
+
+
+def _retrieval_run(
+    localizer: RetrievalLocalizer,
+    stack: ImageStack,
+    halves: Halves,
+    config: IndexUpdateConfig,
+    radius: float,
+    where: Callable[[str], Path],
+    keep: bool,
+    record: Mapping[str, Any] | None,
+) -> UpdateRun:
+    vectors = z = None
+    if keep:
+
+        def hits(loc: RetrievalLocalizer) -> np.ndarray:
+            return localized(loc, stack, halves.evaluate, radius)
+
+    else:
+        vectors = localizer.index.vectors()
+        z = np.zeros((len(stack), localizer.index.dim), np.float32)
+        z[halves.update] = embed_stack_images(localizer.embed, stack, halves.update)
+        z_eval = embed_stack_images(localizer.embed, stack, halves.evaluate)
+        xy_eval = stack.xy[halves.evaluate]
+
+        def hits(loc: RetrievalLocalizer) -> np.ndarray:
+            return retrieval_hits(loc.index, z_eval, xy_eval, radius)
+
+    def run_retrieval(selection: Selection | None, name: str) -> np.ndarray:
+        if selection is None:
+            return hits(localizer)
+        updated = update_retrieval(
+            localizer, stack, selection.indices, where(name) if keep else None, config,
+            vectors=vectors, descriptors=z, record=record,
+        )  # fmt: skip
+        return hits(updated)
+
+    return run_retrieval

@@ -31,7 +31,7 @@ from diagnosis.change.multimap import mutual_diagnosis
 from diagnosis.localizer.protocol import Localizer, place_columns
 from retrieval.localizer import RetrievalLocalizer
 from toolkit.core.config import param
-from toolkit.image.stacks import ImageStack
+from toolkit.image.stacks import ImageStack, float_batches
 
 
 @dataclass(frozen=True)
@@ -102,9 +102,8 @@ def image_failures(
 ) -> np.ndarray:
     """float64 ``[N]``: the localizer's own error on stack images ``indices`` (module doc)."""
     out = []
-    for s in range(0, len(indices), batch_size):
-        chunk = np.asarray(indices[s : s + batch_size])
-        images = torch.from_numpy(stack.float_images(chunk))
+    for chunk, batch in float_batches(stack, indices, batch_size):
+        images = torch.from_numpy(batch)
         columns = place_columns(localizer.places, stack.places[chunk])
         pdv = localizer.predict(images).double().cpu()
         err = 1.0 - pdv.gather(1, columns[:, None])[:, 0].numpy()

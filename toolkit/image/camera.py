@@ -33,6 +33,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -42,15 +43,8 @@ from scipy.spatial.transform import Rotation
 
 from toolkit.core.config import param, to_dict
 from toolkit.core.errors import DatasetError
-from toolkit.core.io import atomic_path, open_npy_memmap, write_json
 from toolkit.core.runfolder import listing_digest, open_run
-from toolkit.image.stacks import (
-    STACK_KIND,
-    STACK_VERSION,
-    ImageStack,
-    stack_key,
-    write_table,
-)
+from toolkit.image.stacks import STACK_KIND, ImageStack, stack_key, write_stack
 
 log = logging.getLogger(__name__)
 
@@ -264,65 +258,50 @@ def _write_images(
     source: dict[str, Any],
     progress: bool,
 ) -> None:
-    from tqdm.auto import tqdm
-
     skipped = [{"path": str(poses), "reason": f"row {text!r}: {why}"} for text, why in rows.bad]
     for entry in skipped:
         log.warning("skipping %s", entry["reason"])
-    kept: list[int] = []
-    with atomic_path(out / "images.npy", suffix=".npy") as tmp:
-        images: np.memmap | None = None
-        for i, name in enumerate(tqdm(rows.names, desc="images", disable=not progress)):
-            path = folder / name
-            try:
-                image = load_image(path, config)
-            except (OSError, ValueError) as exc:  # PIL's UnidentifiedImageError is an OSError
-                _skip(skipped, path, f"unreadable image ({exc})")
-                continue
-            if images is None:
-                shape = (len(rows.names), *image.shape)
-                images = open_npy_memmap(tmp, np.uint8, shape)
-            if image.shape != images.shape[1:]:
-                size = f"{image.shape[1]} x {image.shape[2]}"
-                first = f"{images.shape[2]} x {images.shape[3]}"
-                _skip(skipped, path, f"size {size} differs from {first} (set size to resize)")
-                continue
-            images[len(kept)] = image
-            kept.append(i)
-        if images is None:
-            raise DatasetError(f"{folder}: none of the {len(rows.names)} listed images is readable")
-        images.flush()
-        if len(kept) < len(images):
-            kept_images = np.array(images[: len(kept)])
-            del images
-            np.save(tmp, kept_images, allow_pickle=False)
-        else:
-            del images
-
-    idx = np.asarray(kept, dtype=np.int64)
-    with atomic_path(out / "poses.npy", suffix=".npy") as tmp:
-        np.save(tmp, rows.poses[idx], allow_pickle=False)
-    write_table(
-        out / "table.csv",
-        rows.poses[idx],
-        rows.stamps[idx],
-        rows.traversals[idx],
-        idx,
-        np.full(len(idx), -1, dtype=np.int64),
-    )
-    write_json(
-        out / "meta.json",
-        {
-            "version": STACK_VERSION,
-            "params": params,
-            "bev": None,
-            "source": source,
-            "count": len(idx),
-            "names": [rows.names[i] for i in idx],
-            "skipped": skipped,
-        },
+    idx = write_stack(
+        out,
+        _readable(folder, rows, config, skipped, progress),
+        len(rows.names),
+        rows.poses,
+        rows.stamps,
+        rows.traversals,
+        params=params,
+        bev=None,
+        source=source,
+        meta=lambda idx: {"names": [rows.names[i] for i in idx], "skipped": skipped},
+        empty=f"{folder}: none of the {len(rows.names)} listed images is readable",
     )
     log.info("%s: %d images, %d skipped", out, len(idx), len(skipped))
+
+
+def _readable(
+    folder: Path,
+    rows: PoseRows,
+    config: ImageFolderConfig,
+    skipped: list[dict[str, str]],
+    progress: bool,
+) -> Iterator[tuple[int, np.ndarray]]:
+    """``(row, uint8 [C, H, W])`` of every listed image that reads at the first one's size
+    (the others are added to ``skipped``)."""
+    from tqdm.auto import tqdm
+
+    first: tuple[int, ...] | None = None
+    for i, name in enumerate(tqdm(rows.names, desc="images", disable=not progress)):
+        path = folder / name
+        try:
+            image = load_image(path, config)
+        except (OSError, ValueError) as exc:  # PIL's UnidentifiedImageError is an OSError
+            _skip(skipped, path, f"unreadable image ({exc})")
+            continue
+        first = first or image.shape
+        if image.shape != first:
+            size, want = f"{image.shape[1]} x {image.shape[2]}", f"{first[1]} x {first[2]}"
+            _skip(skipped, path, f"size {size} differs from {want} (set size to resize)")
+            continue
+        yield i, image
 
 
 def _skip(skipped: list[dict[str, str]], path: Path, reason: str) -> None:

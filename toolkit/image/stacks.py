@@ -24,7 +24,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -183,6 +183,17 @@ class ImageStack:
         return str(self.manifest["content"])
 
 
+def float_batches(
+    stack: ImageStack, indices: Sequence[int] | np.ndarray, batch_size: int
+) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """``(chunk, float32 images [B, C, H, W])`` of stack images ``indices`` in order,
+    ``batch_size`` at a time: the chunked read of every loop that runs a model over a
+    stack's images (memory bounded by the batch, not the stack)."""
+    for s in range(0, len(indices), batch_size):
+        chunk = np.asarray(indices[s : s + batch_size])
+        yield chunk, stack.float_images(chunk)
+
+
 def read_table(path: Path) -> dict[str, np.ndarray]:
     with path.open() as f:
         rows = list(csv.DictReader(f))
@@ -293,6 +304,80 @@ def build_stack(
     return ImageStack(out_dir)
 
 
+def write_stack(
+    out_dir: Path,
+    images: Iterable[tuple[int, np.ndarray]],
+    rows: int,
+    poses: np.ndarray,
+    stamps: np.ndarray,
+    traversals: np.ndarray,
+    *,
+    params: dict[str, Any],
+    bev: dict[str, Any] | None,
+    source: dict[str, Any],
+    meta: Callable[[np.ndarray], dict[str, Any]],
+    empty: str,
+) -> np.ndarray:
+    """Write a stack's files at ``out_dir`` (inside its open run; module docstring), the one
+    writer of BEV stacks (:func:`build_stack`) and camera stacks
+    (:func:`toolkit.image.camera.read_image_folder`).
+
+    Args:
+        images: ``(row, uint8 [C, H, W])`` for each image kept, in row order, of ``rows``
+            listed rows (the first image sets ``C, H, W``); rows it leaves out are skipped.
+        poses, stamps, traversals: ``[rows]`` of every listed row.
+        params, bev, source: ``meta.json``'s fields of those names.
+        meta: the kept rows -> ``meta.json``'s further fields (after ``count``).
+        empty: the error when no image is kept.
+
+    Returns:
+        int64 ``[K]`` the rows kept (the table's ``scan_index``; places ``-1``).
+    """
+    kept: list[int] = []
+    with atomic_path(out_dir / "images.npy", suffix=".npy") as tmp:
+        stack: np.memmap | None = None
+        for i, image in images:
+            if stack is None:
+                stack = open_npy_memmap(tmp, np.uint8, (rows, *image.shape))
+            stack[len(kept)] = image
+            kept.append(i)
+        if stack is None:
+            raise DatasetError(empty)
+        stack.flush()
+        if len(kept) < rows:  # rewritten with the kept rows only
+            kept_images = np.array(stack[: len(kept)])
+            del stack
+            np.save(tmp, kept_images, allow_pickle=False)
+        else:
+            del stack
+    idx = np.asarray(kept, dtype=np.int64)
+    with atomic_path(out_dir / "poses.npy", suffix=".npy") as tmp:
+        np.save(tmp, poses[idx], allow_pickle=False)
+    write_table(
+        out_dir / "table.csv",
+        poses[idx],
+        stamps[idx],
+        traversals[idx],
+        idx,
+        np.full(len(idx), -1, dtype=np.int64),
+    )
+    head = {"version": STACK_VERSION, "params": params, "bev": bev, "source": source}
+    write_json(out_dir / "meta.json", {**head, "count": len(idx), **meta(idx)})
+    return idx
+
+
+def _rasterised(
+    session: Session, bev: BEVConfig, gravity_align: bool, progress: bool
+) -> Iterator[tuple[int, np.ndarray]]:
+    """``(scan index, uint8 [1, H, W])`` of every readable scan of ``session``."""
+    from tqdm.auto import tqdm
+
+    with tqdm(total=len(session), desc=f"preprocess {session.name}", disable=not progress) as bar:
+        for i, scan in session.iter_indexed():
+            yield i, quantise(scan_image(scan, bev, gravity_align))[None]
+            bar.update(1)
+
+
 def _write_stack(
     session: Session,
     out_dir: Path,
@@ -302,52 +387,21 @@ def _write_stack(
     gravity_align: bool,
     progress: bool,
 ) -> None:
-    from tqdm.auto import tqdm
+    def meta(_: np.ndarray) -> dict[str, Any]:
+        # left out at opening (no pose) and while reading (known once every scan was read)
+        return {"skipped": SkipReport.of(session).to_list(), "places": None}
 
-    kept: list[int] = []
-    with atomic_path(out_dir / "images.npy", suffix=".npy") as tmp:
-        images = open_npy_memmap(tmp, np.uint8, (len(session), 1, bev.size, bev.size))
-        bar = tqdm(total=len(session), desc=f"preprocess {session.name}", disable=not progress)
-        for i, scan in session.iter_indexed():
-            images[len(kept), 0] = quantise(scan_image(scan, bev, gravity_align))
-            kept.append(i)
-            bar.update(1)
-        bar.close()
-        images.flush()
-        if len(kept) < len(session):
-            _truncate_npy(tmp, images, len(kept))
-        del images
-    if not kept:
-        raise DatasetError(f"session {session.name}: no readable scan to preprocess")
-
-    idx = np.asarray(kept, dtype=np.int64)
-    with atomic_path(out_dir / "poses.npy", suffix=".npy") as tmp:
-        np.save(tmp, session.poses[idx], allow_pickle=False)
-    write_table(
-        out_dir / "table.csv",
-        session.poses[idx],
-        session.stamps[idx],
-        session.traversals[idx],
-        idx,
-        np.full(len(idx), -1, dtype=np.int64),
+    idx = write_stack(
+        out_dir,
+        _rasterised(session, bev, gravity_align, progress),
+        len(session),
+        session.poses,
+        session.stamps,
+        session.traversals,
+        params=params,
+        bev=to_dict(bev),
+        source=source,
+        meta=meta,
+        empty=f"session {session.name}: no readable scan to preprocess",
     )
-    skipped = SkipReport.of(session)  # left out at opening (no pose) and while reading
-    write_json(
-        out_dir / "meta.json",
-        {
-            "version": STACK_VERSION,
-            "params": params,
-            "bev": to_dict(bev),
-            "source": source,
-            "count": len(idx),
-            "skipped": skipped.to_list(),
-            "places": None,
-        },
-    )
-    log.info("%s: %d images, %d scan(s) skipped", out_dir, len(idx), skipped.total)
-
-
-def _truncate_npy(path: Path, images: np.ndarray, n: int) -> None:
-    """Rewrite a partly filled memmap ``.npy`` keeping its first ``n`` rows."""
-    kept = np.array(images[:n])
-    np.save(path, kept, allow_pickle=False)
+    log.info("%s: %d images, %d scan(s) skipped", out_dir, len(idx), SkipReport.of(session).total)
