@@ -14,7 +14,7 @@ import pytest
 from diagnosis.change.detect import Detection
 from diagnosis.cli import COMMANDS, main
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 LIVE = "2012-03-31"
 
 

@@ -23,7 +23,7 @@ from toolkit.core.config import from_dict
 from toolkit.image.preprocess import open_stacks
 from toolkit.learn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 @pytest.fixture(scope="module")

@@ -146,7 +146,7 @@ class TestDeterminism:
             "simulate(sys.argv[1], 'tiny', 5, config=sim_config('tiny', **json.loads(sys.argv[2])),"
             " progress=False, workers=2)"
         )
-        cwd = Path(__file__).resolve().parents[2]
+        cwd = Path(__file__).resolve().parents[3]
         subprocess.run(
             [sys.executable, "-c", script, str(tmp_path), json.dumps(EXACT)], check=True, cwd=cwd
         )
