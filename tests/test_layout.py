@@ -17,8 +17,6 @@ MAX_LINES = 400
 #: KNOWN EXCEPTIONS, being split now (issue 16): remove each entry when its module is under
 #: MAX_LINES; the list must end empty. A module not listed here may not grow past it.
 OVER_LIMIT: set[str] = {
-    "diagnosis/demo.py",
-    "diagnosis/report/demo_report.py",
     # over the limit and not yet being split (found when this test was written):
     "toolkit/learn/training.py",
 }
