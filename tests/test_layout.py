@@ -16,10 +16,7 @@ MAX_LINES = 400
 
 #: KNOWN EXCEPTIONS, being split now (issue 16): remove each entry when its module is under
 #: MAX_LINES; the list must end empty. A module not listed here may not grow past it.
-OVER_LIMIT: set[str] = {
-    # over the limit and not yet being split (found when this test was written):
-    "toolkit/learn/training.py",
-}
+OVER_LIMIT: set[str] = set()
 
 #: package -> the packages it must never import.
 NEVER: dict[str, tuple[str, ...]] = {

@@ -31,10 +31,8 @@ import contextlib
 import csv
 import io
 import logging
-import os
-import random
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, Protocol
@@ -61,6 +59,16 @@ from toolkit.learn.checkpoint import (  # TRAINING_KIND and check_trained are re
     save_checkpoint,
 )
 from toolkit.learn.checkpoint import check_trained as check_trained
+
+# The process runtime lives in toolkit.learn.runtime; the trainers import it from here.
+from toolkit.learn.runtime import Dist as Dist
+from toolkit.learn.runtime import RunningMean as RunningMean
+from toolkit.learn.runtime import all_reduce_mean as all_reduce_mean
+from toolkit.learn.runtime import epoch_batches as epoch_batches
+from toolkit.learn.runtime import epoch_generator as epoch_generator
+from toolkit.learn.runtime import init_distributed as init_distributed
+from toolkit.learn.runtime import resolve_device as resolve_device
+from toolkit.learn.runtime import set_seed as set_seed
 
 log = logging.getLogger(__name__)
 
@@ -107,118 +115,11 @@ def split_runtime(resolved: dict[str, Any]) -> tuple[dict[str, Any], dict[str, A
     return comparable, {k: train[k] for k in RUNTIME_FIELDS if k in train}
 
 
-def set_seed(seed: int) -> None:
-    """Seed Python, numpy and torch, and ask torch for deterministic kernels."""
-    random.seed(seed)
-    np.random.seed(seed % (2**32))  # noqa: NPY002 (legacy global RNG, for third-party code)
-    torch.manual_seed(seed)
-    torch.use_deterministic_algorithms(True, warn_only=True)
-    if torch.backends.cudnn.is_available():
-        torch.backends.cudnn.benchmark = False
-        torch.backends.cudnn.deterministic = True
-
-
-def resolve_device(name: str) -> torch.device:
-    """``auto`` -> CUDA when available, else CPU; ``cuda`` without a GPU is a clear error."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("--device cuda was asked for, but torch sees no CUDA device")
-    if name not in ("cpu", "cuda"):
-        raise ConfigError(f"unknown device {name!r}; use auto, cpu or cuda")
-    return torch.device(name)
-
-
-@dataclass(frozen=True)
-class Dist:
-    """Where this process stands in a (possibly single-process) run."""
-
-    rank: int = 0
-    world_size: int = 1
-    local_rank: int = 0
-
-    @property
-    def is_main(self) -> bool:
-        return self.rank == 0
-
-    @property
-    def active(self) -> bool:
-        return self.world_size > 1
-
-
-def init_distributed(device: torch.device) -> Dist:
-    """Join the ``torchrun`` process group when launched by it; a no-op otherwise."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world <= 1:
-        return Dist()
-    rank = int(os.environ["RANK"])
-    local = int(os.environ.get("LOCAL_RANK", "0"))
-    if not torch_dist.is_initialized():
-        backend = "nccl" if device.type == "cuda" else "gloo"
-        if device.type == "cuda":
-            torch.cuda.set_device(local)
-        torch_dist.init_process_group(backend=backend)
-    return Dist(rank, world, local)
-
-
 def process_device(config: TrainConfig, dist: Dist | None = None) -> torch.device:
     device = resolve_device(config.device)
     if device.type == "cuda" and dist is not None and dist.active:
         return torch.device("cuda", dist.local_rank)
     return device
-
-
-def epoch_generator(seed: int, epoch: int, stream: int = 0) -> torch.Generator:
-    """The generator for one epoch's order/augmentation: a function of (seed, epoch) only."""
-    return torch.Generator().manual_seed(seed * 1_000_003 + epoch * 101 + stream)
-
-
-def epoch_batches(
-    n: int, batch_size: int, generator: torch.Generator, dist: Dist, drop_last: bool = True
-) -> Iterator[np.ndarray]:
-    """Indices of this rank's share of each global batch of a random permutation of ``n``.
-
-    Every rank draws the same permutation; global batch ``b`` is split into ``world_size``
-    contiguous shares, so the union over ranks is exactly the single-process batch.
-    """
-    if batch_size % dist.world_size:
-        raise ConfigError(
-            f"global batch {batch_size} does not split over {dist.world_size} processes"
-        )
-    order = torch.randperm(n, generator=generator).numpy()
-    share = batch_size // dist.world_size
-    stop = (n // batch_size) * batch_size if drop_last else n
-    if stop == 0:
-        raise ConfigError(f"{n} training samples are fewer than one batch of {batch_size}")
-    for start in range(0, stop, batch_size):
-        batch = order[start : start + batch_size]
-        yield batch[dist.rank * share : (dist.rank + 1) * share]
-
-
-def all_reduce_mean(values: dict[str, float], dist: Dist) -> dict[str, float]:
-    """Average scalar logs over ranks (for the printed losses only)."""
-    if not dist.active or not values:
-        return values
-    keys = sorted(values)
-    t = torch.tensor([values[k] for k in keys], dtype=torch.float64)
-    torch_dist.all_reduce(t)
-    return {k: float(v) / dist.world_size for k, v in zip(keys, t.tolist())}
-
-
-class RunningMean:
-    """Running means of named losses, for the progress bar and the epoch's CSV row."""
-
-    def __init__(self) -> None:
-        self.sums: dict[str, float] = {}
-        self.count = 0
-
-    def update(self, values: dict[str, float]) -> None:
-        for k, v in values.items():
-            self.sums[k] = self.sums.get(k, 0.0) + float(v)
-        self.count += 1
-
-    def means(self) -> dict[str, float]:
-        return {k: v / max(self.count, 1) for k, v in self.sums.items()}
 
 
 class Trainable(Protocol):
