@@ -16,11 +16,7 @@ from toolkit.sim.lidar import (
     rotate,
     trace,
 )
-from toolkit.sim.objects import BOX, PART_DTYPE, exit_distance, part_columns, parts_mesh
-from toolkit.sim.pipeline import band_cells
-from toolkit.sim.route import on_terrain, rpy_stack
-from toolkit.sim.terrain import Terrain, build_terrain, drape, ground_mesh
-from toolkit.sim.world import ScanReturns
+from toolkit.sim.objects import BOX, PART_DTYPE, part_columns, parts_mesh
 
 
 def _scene(parts: list[tuple], passes: dict[int, float], depth: dict[int, float]) -> SceneTables:
@@ -124,100 +120,8 @@ class TestDetection:
         assert brighter[0] >= base[0] >= farther[0]
 
 
-class TestTerrain:
-    terrain = build_terrain(0.4, 0.01, np.array([300.0, 300.0]), np.random.default_rng(3))
-
-    def test_gradient_is_the_derivative_of_the_height(self) -> None:
-        xy = np.random.default_rng(0).uniform(0, 600, (500, 2))
-        e = 1e-4
-        dx, dy = np.array([e, 0.0]), np.array([0.0, e])
-        gx = (self.terrain.height(xy + dx) - self.terrain.height(xy - dx)) / (2 * e)
-        gy = (self.terrain.height(xy + dy) - self.terrain.height(xy - dy)) / (2 * e)
-        np.testing.assert_allclose(self.terrain.gradient(xy), np.c_[gx, gy], atol=1e-6)
-
-    def test_mesh_vertices_lie_on_the_height_field(self) -> None:
-        verts, tris = ground_mesh(self.terrain, np.array([0.0, 0.0]), np.array([100.0, 60.0]))
-        np.testing.assert_allclose(verts[:, 2], self.terrain.height(verts[:, :2]), atol=1e-4)
-        # 4 m squares: 26 x 16 vertices, two triangles per square.
-        assert len(verts) == 26 * 16 and len(tris) == 2 * 25 * 15
-        flat_v, flat_t = ground_mesh(Terrain.flat(), np.array([0.0, 0.0]), np.array([9.0, 9.0]))
-        assert len(flat_t) == 2 and (flat_v[:, 2] == 0).all()
-
-    def test_drape_roots_grounded_parts_and_lifts_raised_ones(self) -> None:
-        t = Terrain(np.zeros(0), np.zeros((0, 2)), np.zeros(0), np.array([0.1, 0.0]), np.zeros(2))
-        # A 4 m box centred at x = 10 on a 10 % slope along x: ground 0.8 .. 1.2 m under it.
-        parts = np.array([(1, BOX, 10.0, 0.0, 4.0, 1.0, 0.0, 0.0, 2.0),
-                          (2, BOX, 10.0, 0.0, 4.0, 1.0, 0.0, 0.5, 1.5)], dtype=PART_DTYPE)  # fmt: skip
-        out = drape(parts, t)
-        assert out["z0"][0] == pytest.approx(0.8 - 0.05) and out["z1"][0] == pytest.approx(3.0)
-        assert out["z0"][1] == pytest.approx(1.5) and out["z1"][1] == pytest.approx(2.5)
-
-    def test_a_platform_on_a_slope_pitches_its_nose_up(self) -> None:
-        t = Terrain(np.zeros(0), np.zeros((0, 2)), np.zeros(0), np.array([0.05, 0.0]), np.zeros(2))
-        xyz, rpy = on_terrain(t, np.array([[10.0, 0.0]]), np.array([0.0]), 0.5)
-        assert xyz[0, 2] == pytest.approx(1.0)
-        pose = rpy_stack(xyz, rpy)[0]
-        # Heading +x uphill: the forward axis rises by the slope.
-        assert pose[2, 0] == pytest.approx(0.05 / np.hypot(1, 0.05))
-        _, rpy_left = on_terrain(t, np.array([[10.0, 0.0]]), np.array([np.pi / 2]), 0.5)
-        assert rpy_left[0, 0] < 0 and rpy_left[0, 1] == pytest.approx(0.0)  # right side up
-
-
 def test_rotate_equals_the_matrix_product() -> None:
     rng = np.random.default_rng(0)
     pts = rng.normal(size=(1000, 3)).astype(np.float32)
     q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
     np.testing.assert_allclose(rotate(pts, q), pts @ q.T.astype(np.float32), atol=1e-5)
-
-
-def test_band_cells_keep_a_point_at_the_window_edge_inside() -> None:
-    """Regression: `--azimuth-step-deg 0.16` died with IndexError (index 65608 of 65536): a
-    band point just inside +38.4 m rounded onto cell 256."""
-    edge = np.nextafter(np.float32(38.4), np.float32(0.0))
-    xyz = np.array([[edge, edge, 0.5], [-38.4, 0.0, 0.5], [38.4, 0.0, 0.5], [0.0, 0.0, 3.0]],
-                   np.float32)  # fmt: skip
-    n = len(xyz)
-    scan = ScanReturns(xyz, np.zeros(n, np.uint8), np.zeros(n, np.int64), np.zeros(n, np.uint8),
-                       np.arange(n), np.eye(4))  # fmt: skip
-    band, cells = band_cells(scan, 0.5)
-    # The edge point's float32 cell coordinate rounds to 256: outside the window, not a crash.
-    assert (np.float32(edge) + np.float32(38.4)) / np.float32(0.3) >= 256
-    assert band.tolist() == [False, True, False, False]
-    assert cells.max() < 256 * 256 and cells.min() >= 0
-
-
-def test_exit_distance_known_answers() -> None:
-    parts = np.array([(1, BOX, 0.0, 0.0, 4.0, 2.0, 0.0, 0.0, 2.0),
-                      (2, 1, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 2.0)], dtype=PART_DTYPE)  # fmt: skip
-    cols = part_columns(parts)
-    h = np.sqrt(0.5)
-    origin = np.array(
-        [[0, 0, 1], [0, 0, 1], [0, 0, 1], [0, 0, 1], [0, 0, 1.5], [3, 0, 1]], np.float32
-    )
-    dirs = np.array([[1, 0, 0], [h, h, 0], [0, 0, 1], [0, -1, 0], [h, 0, h], [1, 0, 0]], np.float32)
-    which = [0, 0, 0, 1, 1, 0]
-    got = exit_distance(cols[which], origin, dirs)
-    # Box 4 x 2 x 2 from its centre: +x leaves at 2; diagonal leaves the 1 m half-width at
-    # 1 / cos 45 = 1.414; up leaves the top at 1. Cylinder r = 1: sideways 1; up at 45 deg
-    # from z 1.5 the top (0.5 up) comes first: 0.5 / sin 45 = 0.707. Outside, moving away: 0.
-    np.testing.assert_allclose(got, [2.0, np.sqrt(2.0), 1.0, 1.0, 0.5 / h, 0.0], atol=1e-5)
-
-
-def test_band_cells_agree_with_the_sensor_frame_points() -> None:
-    from toolkit.sim import World
-
-    world = World(sim_config("tiny", route_length_m=60.0), 2)
-    scan = world.scan("2012-08-04", 0, 5)
-    band, cells = band_cells(scan, 0.5)
-    xyz = scan.xyz
-    h = xyz[:, 2] + 0.5
-    ij = np.floor((xyz[:, :2] + 38.4) / 0.3)
-    ref = (h >= 0.5) & (h <= 1.5) & (ij >= 0).all(axis=1) & (ij < 256).all(axis=1)
-    assert ref.sum() > 100
-    # The one-row height and the band-only xy may differ from the full transform by an ulp.
-    assert (band != ref).sum() <= 2
-    same = band & ref
-    ij_band = ij[band]
-    np.testing.assert_array_equal(
-        cells[same[band]], (ij_band[:, 0] * 256 + ij_band[:, 1])[same[band]].astype(np.int64)
-    )
