@@ -1,4 +1,7 @@
-"""The demo end to end on the tiny world, and its report in a real browser."""
+"""diagnosis.demo: the demo end to end on the tiny world, and its report in a real browser;
+``--data`` on a real NCLT-layout root (no ``sim/``: no simulator, the registration-based
+truth); ``--pairs`` naming a session the data does not hold is refused by name (it was dropped
+without a word: ``--pairs 2012-01-22:2099-01-01`` ran no pair at all)."""
 
 from __future__ import annotations
 
@@ -7,9 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from diagnosis.demo import DemoResult, demo_config, run_demo
+from diagnosis.demo import DemoResult, _pairs, demo_config, run_demo
 from diagnosis.report.demo_report import summary_text
 from tests.browser import CHROMIUM, load_page
+from toolkit.core.errors import ConfigError
 from toolkit.core.io import to_json
 
 
@@ -122,3 +126,62 @@ def test_another_configuration_into_the_same_folder_is_refused(demo: Path) -> No
     with pytest.raises(ConfigError, match=r"holds a demo of a different configuration "
                        r"\(windows 16 there, 8 asked\); pass --overwrite"):  # fmt: skip
         run_demo(demo, demo_config("full", **{**config, "windows": 8}), progress=False)
+
+
+SESSIONS = ["2012-01-22", "2012-03-31", "2012-08-04", "2012-11-17"]
+
+
+def nclt_copy(world: Path, root: Path) -> Path:
+    """The world's NCLT part only (scans and ground-truth poses, linked): a real dataset."""
+    for session in SESSIONS:
+        (root / session).mkdir(parents=True)
+        (root / session / "velodyne_sync").symlink_to(world / session / "velodyne_sync")
+    (root / "ground_truth").symlink_to(world / "ground_truth")
+    return root
+
+
+@pytest.mark.slow
+def test_a_real_nclt_root_runs_on_the_data_truth(tiny_world: Path, tmp_path: Path) -> None:
+    """``--data`` on an NCLT-layout root without ``sim/``: no simulation, no exact truth; the
+    diagnosis is scored on the registration-based truth."""
+    root = nclt_copy(tiny_world, tmp_path / "nclt")
+    config = demo_config(
+        "quick", data=str(root), pairs=("2012-01-22:2012-03-31",), classifier_epochs=2,
+        descriptor_epochs=1, ms_sweep=(25,), th_sweep=(20.0,), budgets=(0.1,),
+    )  # fmt: skip
+    result = run_demo(tmp_path / "demo", config, progress=False)
+    metrics = result.metrics
+    assert metrics.truth == "data" and metrics.world.simulated is False
+    assert not (root / "sim").exists()
+    scores = metrics.pairs["WI->SP"]
+    assert set(scores["classifier"]) == {"data"}
+    cell = scores["classifier"]["data"]["cell"]
+    assert cell["map"] > cell["positive_rate"]  # better than random on the data truth
+    assert metrics.comparison["WI->SP"]["retrieval"]["cell_map"] > 0
+    assert result.report.exists()
+
+
+def test_known_pairs_are_kept_in_order() -> None:
+    config = demo_config("quick", pairs=("2012-08-04:2012-11-17", "2012-01-22:2012-03-31"))
+    assert _pairs(config, SESSIONS) == [
+        ("2012-08-04", "2012-11-17"),
+        ("2012-01-22", "2012-03-31"),
+    ]
+
+
+@pytest.mark.parametrize("spec", ["2012-01-22:2099-01-01", "1999-01-01:2012-03-31"])
+def test_a_pair_of_an_unknown_session_is_refused_listing_the_sessions(spec: str) -> None:
+    config = demo_config("quick", pairs=("2012-01-22:2012-03-31", spec))
+    with pytest.raises(ConfigError) as caught:
+        _pairs(config, SESSIONS)
+    message = str(caught.value)
+    assert len(message.splitlines()) == 1
+    assert spec in message and ", ".join(SESSIONS) in message
+    missing = next(s for s in spec.split(":") if s not in SESSIONS)
+    assert repr(missing) in message
+
+
+def test_a_pair_of_one_session_is_refused() -> None:
+    config = demo_config("quick", pairs=("2012-03-31:2012-03-31",))
+    with pytest.raises(ConfigError, match="one session"):
+        _pairs(config, SESSIONS)

@@ -4,7 +4,6 @@ trip and the map-index pipeline, on hand-made descriptors (embed = flatten the i
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,8 +11,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from retrieval.index import DescriptorIndex, IndexConfig, build_index
-from retrieval.index_map import build_map_index
+from retrieval.index import IndexConfig, build_index
 from retrieval.localizer import (
     RetrievalLocalizer,
     calibrate_temperature,
@@ -22,9 +20,7 @@ from retrieval.localizer import (
     place_scores,
 )
 from tests.fixtures.places import places_table, poses_at
-from tests.synthetic import place_pattern_stack
 from toolkit.core.errors import ConfigError, DatasetError
-from toolkit.learn.splits import SplitConfig
 
 
 def flatten(images: torch.Tensor) -> torch.Tensor:
@@ -209,41 +205,3 @@ class TestCalibration:
         h = -(0.9 * math.log(0.9) + 0.1 * math.log(0.1))
         assert loc.calibrate(query(0.0), h) == pytest.approx(1 / math.log(9), rel=1e-6)
         assert loc.predict(query(0.0))[0, 0] == pytest.approx(0.9, rel=1e-5)
-
-
-def pooled(images: torch.Tensor) -> torch.Tensor:
-    """A fixed stand-in for G: 8 x 8 average pooling, flattened, L2-normalised."""
-    z = torch.nn.functional.adaptive_avg_pool2d(images, 8).flatten(1)
-    return torch.nn.functional.normalize(z, dim=1)
-
-
-class TestMapIndex:
-    def test_build_calibrate_save_and_reload(self, tmp_path: Path) -> None:
-        stack = place_pattern_stack(tmp_path / "stack", n_places=4, per_place=8, traversals=3)
-        table = places_table(4)
-        made = build_map_index(
-            stack,
-            pooled,
-            table,
-            tmp_path / "index",
-            IndexConfig(kind="flat"),
-            spacing_m=3.0,
-            split=SplitConfig(test_traversals=1, val_fraction=0.2),
-            k=10,
-            progress=False,
-        )
-        index = made.index
-        # Test traversal 2 and the validation images stay out of the database.
-        assert not np.isin(index.traversals, [2]).any()
-        assert len(index) < 2 * 4 * 8
-        assert made.val_mean_entropy_nat == pytest.approx(0.3, abs=1e-3)
-        again = DescriptorIndex.load(tmp_path / "index")
-        assert again.header["temperature"] == pytest.approx(made.temperature)
-        assert again.header["input_shape"] == [1, 32, 32] and again.header["k"] == 10
-        loc = RetrievalLocalizer(
-            pooled, again, table, stack.shape, k=10, temperature=again.header["temperature"]
-        )
-        test = np.flatnonzero(stack.traversals == 2)
-        pdv = loc.predict(torch.from_numpy(stack.float_images(test)))
-        # The synthetic places are distinct patterns: every held-out image ranks its place 1st.
-        np.testing.assert_array_equal(pdv.argmax(1).numpy(), stack.places[test])

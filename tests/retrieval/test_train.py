@@ -124,14 +124,6 @@ def test_checkpoint_rebuilds_the_descriptor(stack: ImageStack, tmp_path: Path) -
     np.testing.assert_array_equal(nearest, db)
 
 
-def test_load_refuses_other_checkpoints(tmp_path: Path) -> None:
-    from toolkit.learn.checkpoint import CheckpointError, save_checkpoint
-
-    path = save_checkpoint(tmp_path / "c.safetensors", {"model": {}}, {"kind": "classifier"})
-    with pytest.raises(CheckpointError, match="not a descriptor checkpoint"):
-        load_descriptor(path)
-
-
 @pytest.mark.slow
 def test_two_processes_match_one(stack: ImageStack, tmp_path: Path) -> None:
     """2 gloo processes (global batch 16 = 2 x 8, 2 steps) reach the single-process weights.

@@ -74,3 +74,13 @@ def test_twin_evidence_needs_the_twins() -> None:
         detect_wfm(StaticFractionLocalizer(), scene(), np.array([0]), cfg)
     with pytest.raises(ValueError, match="EvidenceConfig.kind must be one of failure, "):
         EvidenceConfig(kind="nope")
+
+
+def test_detect_wfm_refuses_a_window_larger_than_its_images() -> None:
+    import torch
+
+    from diagnosis.change.wfm import WFMConfig, detect_wfm
+    from toolkit.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="at most the image side, 16 px"):
+        detect_wfm(None, torch.zeros(1, 1, 16, 16), np.zeros(1, int), WFMConfig(mask_side=17))  # type: ignore[arg-type]
