@@ -14,19 +14,14 @@ LIVE = "2012-03-31"
 
 
 @pytest.fixture(scope="session")
-def stacks(tiny_world: Path) -> Path:
-    return tiny_world / "stacks" / "cpu"
+def stacks(tiny_stacks: Path) -> Path:
+    return tiny_stacks
 
 
 @pytest.fixture(scope="session")
-def classifier(stacks: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    run = tmp_path_factory.mktemp("clf")
-    rc = main(
-        ["-q", "train-classifier", str(stacks), "--out", str(run), "--train-epochs", "2",
-         "--width", "8", "--train-device", "cpu", "--no-progress"]
-    )  # fmt: skip
-    assert rc == 0
-    return run / "best.safetensors"
+def classifier(tiny_classifier_run: Path) -> Path:
+    """The session's small classifier (tests/diagnosis/conftest.py), not a second training."""
+    return tiny_classifier_run / "best.safetensors"
 
 
 @pytest.fixture(scope="session")

@@ -1,6 +1,6 @@
 """Fixtures of tests/toolkit/sim: the worlds are simulated once for the folder (package scope).
-``tiny_world`` is the root fixture's world folder (tests/conftest.py); a module that wants the
-loaded :class:`World` of ``tiny`` defines its own ``tiny_world``."""
+``tiny_loaded`` is the :class:`World` of ``tiny`` (``tiny_world``, the root fixture, is a
+world folder: tests/conftest.py)."""
 
 from __future__ import annotations
 
@@ -24,6 +24,11 @@ def tiny(tmp_path_factory: pytest.TempPathFactory) -> Tiny:
         assert main(["simulate", str(root), "--size", "tiny", "--seed", "3"]) == 0
     summary = simulate(root, "tiny", 3, progress=False)  # complete already: returns its summary
     return Tiny(root, summary, printed.getvalue())
+
+
+@pytest.fixture(scope="package")
+def tiny_loaded(tiny: Tiny) -> World:
+    return load_world(tiny.root)
 
 
 @pytest.fixture(scope="package")

@@ -20,17 +20,11 @@ from toolkit.sim import (
     MAP_SEASON,
     SEASONS,
     World,
-    load_world,
     sim_config,
     simulate,
 )
 from toolkit.sim.pipeline import band_cells
 from toolkit.sim.world import ScanReturns
-
-
-@pytest.fixture(scope="module")
-def tiny_world(tiny: Tiny) -> World:
-    return load_world(tiny.root)
 
 
 class TestConfig:
@@ -67,9 +61,9 @@ class TestDeterminism:
 
 
 class TestNcltLayout:
-    def test_reader_opens_every_season(self, tiny: Tiny, tiny_world: World) -> None:
+    def test_reader_opens_every_season(self, tiny: Tiny, tiny_loaded: World) -> None:
         root, summary = tiny.root, tiny.summary
-        lo, hi = tiny_world.bounds()
+        lo, hi = tiny_loaded.bounds()
         for season in SEASONS:
             session = open_session("nclt", root, season)
             assert len(session) == summary.scans[season] > 80
@@ -78,7 +72,7 @@ class TestNcltLayout:
             xy = session.positions[:, :2]
             assert (xy > lo).all() and (xy < hi).all()
             # The body origin rides 0.5 m above the terrain (+ the written pose noise).
-            ground = tiny_world.terrain.height(xy)
+            ground = tiny_loaded.terrain.height(xy)
             np.testing.assert_allclose(session.positions[:, 2] - ground, 0.5, atol=0.15)
 
     def test_reader_poses_are_noisy_copies_of_the_true_poses(self, tiny: Tiny) -> None:

@@ -7,27 +7,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.fixtures.sim import Tiny
 from toolkit.core.errors import ConfigError
 from toolkit.sim import (
     MAP_SEASON,
     World,
     load_true_poses,
-    load_world,
     sim_config,
 )
 
 
-@pytest.fixture(scope="module")
-def tiny_world(tiny: Tiny) -> World:
-    return load_world(tiny.root)
-
-
 class TestDeterminism:
-    def test_different_seed_gives_a_different_world(self, tiny_world: World) -> None:
+    def test_different_seed_gives_a_different_world(self, tiny_loaded: World) -> None:
         other = World(sim_config("tiny"), 1)
-        assert other.digest() != tiny_world.digest()
-        assert not np.allclose(other.roads.nodes, tiny_world.roads.nodes)
+        assert other.digest() != tiny_loaded.digest()
+        assert not np.allclose(other.roads.nodes, tiny_loaded.roads.nodes)
 
 
 class TestFrames:
