@@ -1,9 +1,13 @@
-"""Training augmentation shared by both localizers: diagnosis-style masks and small shifts.
+"""Training augmentation shared by both localizers: diagnosis-style masks, shifts and yaw.
 
 Why masks: diagnosis queries a localizer with masked images, and a localizer never trained on
 them fails on *every* masked query, so its failures say nothing about change (seed 001 relies
-on the DCN's robustness to erasing). Why only small shifts and rotations: the BEV images are
-heading-aligned and ego-centric; flips or large rotations would break that frame.
+on the DCN's robustness to erasing). Why small shifts and rotations: the BEV images are
+heading-aligned and ego-centric, and a traversal of the same road repeats its heading up to a
+few degrees. Why an optional *arbitrary* yaw (``yaw_probability``): a traversal driven in
+reverse, or a junction entered from another road, sees the place rotated by up to 180 deg;
+BEVPlace++ rotates every training image by a uniform 0-360 deg for that reason. Flips stay
+out: a mirrored street is not a place the sensor can see.
 
 Random parameters are drawn for the *global* batch from the epoch's generator and then sliced
 per rank, so one process and N ``torchrun`` processes augment the same samples identically.
@@ -30,6 +34,12 @@ class AugmentConfig:
     mask_modes: tuple[str, ...] = param(MASK_MODES, "mask modes to train with: keep, erase")
     shift_px: float = param(3.0, "largest random translation [px] (lateral offsets)", ">= 0")
     rotate_deg: float = param(3.0, "largest random rotation [deg] (heading jitter)", "[0, 180]")
+    yaw_probability: float = param(
+        0.0,
+        "chance that a training image is also turned by a uniform random yaw in [0, 360) deg "
+        "about the sensor (reversed traversals; 0 = off)",
+        "[0, 1]",
+    )
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -76,6 +86,9 @@ def draw(
     masked = torch.rand(n, generator=generator) < config.mask_probability
     shift = (torch.rand(n, 2, generator=generator) * 2 - 1) * config.shift_px
     angle = (torch.rand(n, generator=generator) * 2 - 1) * config.rotate_deg
+    if config.yaw_probability > 0:  # drawn last: configurations without yaw draw as before
+        yawed = torch.rand(n, generator=generator) < config.yaw_probability
+        angle = angle + torch.where(yawed, torch.rand(n, generator=generator) * 360.0, 0.0)
     return AugmentParams(masked, erase, torch.stack([top, left, side, side], 1), shift, angle)
 
 
@@ -98,6 +111,31 @@ def apply(images: torch.Tensor, params: AugmentParams) -> torch.Tensor:
     keep = torch.where(params.erase.to(images.device)[:, None, None], ~inside, inside)
     keep |= ~params.masked.to(images.device)[:, None, None]
     return out * keep[:, None].to(out.dtype)
+
+
+def rotate_yaw(images: torch.Tensor, yaw_rad: torch.Tensor | float) -> torch.Tensor:
+    """The BEV images ``[B, C, H, W]`` the sensor would see after turning by ``yaw_rad``.
+
+    ``yaw_rad`` (a float or ``[B]``) is the sensor's turn about z, counter-clockwise (to the
+    left) positive; the image (row = forward, up; column = left, toward the left, see
+    ``toolkit.image.bev``) turns the other way about its centre, the sensor. Nearest-neighbour
+    resampling keeps cell values; what turns in from outside the image (the corners) is 0.
+    """
+    if images.ndim != 4:
+        raise ValueError(f"images must be [B, C, H, W], got shape {tuple(images.shape)}")
+    b, _, h, w = images.shape
+    yaw = torch.as_tensor(yaw_rad, dtype=torch.float32).reshape(-1).expand(b)
+    if b == 0:
+        return images
+    # kornia's positive angle turns the image counter-clockwise on screen; a left turn of the
+    # sensor turns the world clockwise on screen, so the image angle is minus the yaw.
+    center = torch.tensor([[(w - 1) / 2, (h - 1) / 2]]).repeat(b, 1)
+    matrix = kornia.geometry.transform.get_rotation_matrix2d(
+        center, -torch.rad2deg(yaw), torch.ones(b, 2)
+    )
+    return kornia.geometry.transform.warp_affine(
+        images, matrix.to(images.device, images.dtype), (h, w), mode="nearest"
+    )
 
 
 def scaled_sides(sides_at_256: tuple[int, ...], size: int) -> tuple[int, ...]:
