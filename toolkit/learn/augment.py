@@ -40,6 +40,15 @@ class AugmentConfig:
         "about the sensor (reversed traversals; 0 = off)",
         "[0, 1]",
     )
+    occlusion_probability: float = param(
+        0.0,
+        "chance that a training image loses a random sector of azimuth about the sensor "
+        "(a passing bus, a parked truck: LoGG3D-Net's occlusion; 0 = off)",
+        "[0, 1]",
+    )
+    occlusion_deg: float = param(
+        90.0, "widest occluded sector [deg] (its width is uniform up to this)", "[0, 360]"
+    )
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -59,6 +68,7 @@ class AugmentParams:
     windows: torch.Tensor  # int64 [n, 4]
     shift: torch.Tensor  # float32 [n, 2] (dx, dy) pixels
     angle: torch.Tensor  # float32 [n] degrees
+    occlusion: torch.Tensor | None = None  # float32 [n, 2] sector start, width [deg]; None
 
     def __getitem__(self, index: slice | torch.Tensor) -> AugmentParams:
         return AugmentParams(
@@ -67,6 +77,7 @@ class AugmentParams:
             self.windows[index],
             self.shift[index],
             self.angle[index],
+            None if self.occlusion is None else self.occlusion[index],
         )
 
 
@@ -89,7 +100,28 @@ def draw(
     if config.yaw_probability > 0:  # drawn last: configurations without yaw draw as before
         yawed = torch.rand(n, generator=generator) < config.yaw_probability
         angle = angle + torch.where(yawed, torch.rand(n, generator=generator) * 360.0, 0.0)
-    return AugmentParams(masked, erase, torch.stack([top, left, side, side], 1), shift, angle)
+    occlusion = None
+    if config.occlusion_probability > 0:
+        hit = torch.rand(n, generator=generator) < config.occlusion_probability
+        start = torch.rand(n, generator=generator) * 360.0
+        width = torch.rand(n, generator=generator) * config.occlusion_deg * hit
+        occlusion = torch.stack([start, width], 1)
+    windows = torch.stack([top, left, side, side], 1)
+    return AugmentParams(masked, erase, windows, shift, angle, occlusion)
+
+
+def sector_masks(occlusion: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """bool ``[n, H, W]``: pixels whose azimuth about the image centre lies in each sector.
+
+    ``occlusion`` float ``[n, 2]``: start and width [deg], counter-clockwise on screen from
+    straight up (the sensor's forward); width 0 = an empty sector.
+    """
+    rows = torch.arange(height, dtype=torch.float32) - (height - 1) / 2
+    cols = torch.arange(width, dtype=torch.float32) - (width - 1) / 2
+    # azimuth on screen: 0 = up (forward), growing counter-clockwise (toward the left = +y)
+    azimuth = torch.rad2deg(torch.atan2(-cols[None, :], -rows[:, None])) % 360.0
+    start, span = occlusion[:, 0, None, None], occlusion[:, 1, None, None]
+    return ((azimuth[None] - start) % 360.0) < span
 
 
 def apply(images: torch.Tensor, params: AugmentParams) -> torch.Tensor:
@@ -110,6 +142,8 @@ def apply(images: torch.Tensor, params: AugmentParams) -> torch.Tensor:
     inside = window_masks(params.windows, h, w, images.device)
     keep = torch.where(params.erase.to(images.device)[:, None, None], ~inside, inside)
     keep |= ~params.masked.to(images.device)[:, None, None]
+    if params.occlusion is not None:
+        keep &= ~sector_masks(params.occlusion, h, w).to(images.device)
     return out * keep[:, None].to(out.dtype)
 
 

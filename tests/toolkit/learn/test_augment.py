@@ -7,7 +7,14 @@ import math
 import pytest
 import torch
 
-from toolkit.learn.augment import AugmentConfig, apply, draw, rotate_yaw, scaled_sides
+from toolkit.learn.augment import (
+    AugmentConfig,
+    apply,
+    draw,
+    rotate_yaw,
+    scaled_sides,
+    sector_masks,
+)
 
 
 def test_window_sides_scale_from_256_px() -> None:
@@ -90,3 +97,19 @@ def test_yaw_augmentation_turns_the_image_about_its_centre() -> None:
     # nearest resampling moves a few pixels of the rim (~63 px long) by one pixel at most
     assert ((out - disc).abs().sum(dim=(1, 2, 3)) <= 0.1 * disc.sum()).all()
     assert radius[(out > 0).any(dim=0)[0]].max() <= 11
+
+
+def test_sector_occlusion_removes_its_share_of_azimuth() -> None:
+    # sector 0..90 deg from forward (up) toward the left: the upper-left quadrant of the image
+    sector = sector_masks(torch.tensor([[0.0, 90.0], [0.0, 0.0], [315.0, 90.0]]), 10, 10)
+    assert sector[0, :5, :5].all() and not sector[0, 5:].any() and not sector[0, :, 5:].any()
+    assert not sector[1].any()  # width 0: nothing occluded
+    assert sector[2, 0, 4] and sector[2, 0, 5] and not sector[2, 9, 4]  # wraps through 0 deg
+    cfg = AugmentConfig(mask_probability=0.0, shift_px=0.0, rotate_deg=0.0,
+                        occlusion_probability=1.0, occlusion_deg=180.0)  # fmt: skip
+    p = draw(cfg, 400, 32, 32, torch.Generator().manual_seed(2))
+    assert p.occlusion is not None and p[:3].occlusion is not None
+    lost = 1 - apply(torch.ones(400, 1, 32, 32), p).mean(dim=(1, 2, 3))
+    # each image loses its sector's share of the circle: width / 360 (square corners aside)
+    torch.testing.assert_close(lost, p.occlusion[:, 1] / 360.0, atol=0.04, rtol=0.0)
+    assert draw(AugmentConfig(), 3, 8, 8, torch.Generator()).occlusion is None
