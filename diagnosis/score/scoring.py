@@ -36,6 +36,7 @@ from toolkit.score.points import point_level, truth_flag_rates
 from toolkit.truth.cells import CellTruth
 from toolkit.truth.exact import truth_exact
 from toolkit.truth.groundtruth import GroundTruthConfig, truth_from_data
+from toolkit.truth.pasted import is_pasted, point_changed, truths_pasted
 from toolkit.truth.registration import Registration
 
 log = logging.getLogger(__name__)
@@ -154,6 +155,10 @@ def truths_for(
     if kind == "data":
         truths = truth_from_data(
             live, scan_idx, open_session(fmt, data, map_session), live_stack.bev, config, progress
+        )
+    elif is_pasted(data):  # real scans with pasted objects (mapdiag paste-changes)
+        truths = truths_pasted(
+            data, fmt, map_session, live_session, scan_idx, live_stack.bev, config
         )
     else:
         from toolkit.sim import load_true_poses, load_truth, load_world
@@ -288,12 +293,15 @@ def point_scores(
 
     data, fmt = stacks.source
     live = open_session(fmt, data, live_session)
-    world_truth = load_truth(data)
     stack = stacks.stacks[live_session]
     scans = [live[int(stack.scan_index[i])] for i in image_ids]
-    if any(s.labels is None for s in scans):
+    if is_pasted(data):
+        labels = [point_changed(data, s) for s in scans]
+    elif any(s.labels is None for s in scans):
         return {}
-    labels = [world_truth.is_changed(s.labels, map_session, live_session) for s in scans]  # type: ignore[arg-type]
+    else:
+        world_truth = load_truth(data)
+        labels = [world_truth.is_changed(s.labels, map_session, live_session) for s in scans]  # type: ignore[arg-type]
     assert stack.bev is not None
     pts = point_level(maps, scans, labels, stack.bev, flag_rates=truth_flag_rates(truths))
     return {
