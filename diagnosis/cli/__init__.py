@@ -31,6 +31,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "compare": ("diagnosis.cli.compare", "classifier vs retrieval on the same live images"),
     "multimap": ("diagnosis.cli.multimap", "multi-map mutual diagnosis: which map fails where"),
     "update": ("diagnosis.cli.update", "re-survey the places the diagnosis flags, update the map"),
+    "paste-changes": (
+        "diagnosis.cli.paste_changes",
+        "paste real objects into real posed scans: change truth on real data",
+    ),
 }
 
 
