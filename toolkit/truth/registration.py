@@ -3,9 +3,10 @@ when the prior is poor, and a fitness / RMSE check that rejects what did not ali
 
 :func:`register` reads as its steps::
 
-    clouds -> multi-scale point-to-plane ICP from ``init``
-           -> check at the evaluation distance; poor?  FPFH + RANSAC (seeded) -> ICP
-           -> keep the better -> accept or reject (with the reason)
+    clouds -> local registration from ``init`` (``method``: multi-scale point-to-plane ICP,
+              or kiss-icp's robust point-to-point on a voxel map, :mod:`toolkit.truth.kiss`)
+           -> check at the evaluation distance; poor?  FPFH + RANSAC (seeded) -> the same
+              local step -> keep the better -> accept or reject (with the reason)
 
 Why this shape: change ground truth from data (DESIGN "Ground truth and scoring") registers a
 live scan to the map session with the dataset poses as prior; seed 000 refines its GPS prior by
@@ -13,7 +14,7 @@ RANSAC-based registration. Dataset poses are usually good enough for ICP alone (
 odometry-grade poses (BALM) or a wrong prior need the global step. A bad alignment must never
 silently become ground truth, so every result says whether it was accepted and why not.
 
-Fitness and RMSE are always measured the same way, whatever the method: on the finest voxel
+Fitness and RMSE are always measured the same way, whatever the method (ICP or kiss-icp): on the finest voxel
 grid, the fraction of source points with a target point within ``check_distance_m`` and the RMSE
 of those pairs (open3d ``evaluate_registration``). The ICP's own correspondence radius is
 wider and would flatter a poor result.
@@ -32,19 +33,28 @@ from numpy.typing import ArrayLike
 
 from toolkit.core.config import check_fields, param
 from toolkit.core.errors import ConfigError
+from toolkit.truth.kiss import KissConfig, kiss_module, kiss_transform
 
 if TYPE_CHECKING:
     import open3d as o3d
 
 log = logging.getLogger(__name__)
 
-Method = Literal["icp", "global+icp"]
+Method = Literal["icp", "global+icp", "kiss-icp", "global+kiss-icp"]
+#: The local registration step a user picks (``RegistrationConfig.method``).
+LocalMethod = Literal["icp", "kiss-icp"]
+LOCAL_METHODS: tuple[LocalMethod, ...] = ("icp", "kiss-icp")
 
 
 @dataclass(frozen=True)
 class RegistrationConfig:
     """Every knob of :func:`register` (metres unless stated)."""
 
+    method: Literal["icp", "kiss-icp"] = param(
+        "icp",
+        "local registration: icp (open3d point-to-plane, coarse to fine over voxel_sizes_m) or "
+        "kiss-icp (the kiss-icp package's robust point-to-point on a voxel map; knobs: kiss)",
+    )
     voxel_sizes_m: tuple[float, ...] = param(
         (1.0, 0.5, 0.25), "ICP voxel sizes, coarse to fine (one ICP run per scale) [m]", "> 0"
     )
@@ -81,6 +91,9 @@ class RegistrationConfig:
     min_points: int = param(
         100, "reject when either cloud has fewer points after downsampling", ">= 0"
     )
+    kiss: KissConfig = param(  # noqa: RUF009 (frozen, so sharing one is safe)
+        KissConfig(), "kiss-icp's knobs (method kiss-icp only)"
+    )
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -102,6 +115,13 @@ class RegistrationConfig:
                 )
         if self.icp_iterations < 1 or self.ransac_iterations < 1:
             raise ConfigError("RegistrationConfig: iterations must be >= 1")
+        if self.method not in LOCAL_METHODS:
+            raise ConfigError(
+                f"RegistrationConfig.method must be one of {list(LOCAL_METHODS)}, "
+                f"got {self.method!r}"
+            )
+        if self.method == "kiss-icp":
+            kiss_module()  # a missing package is a clear error now, not at the first scan
 
 
 @dataclass(frozen=True)
@@ -114,7 +134,8 @@ class Registration:
         fitness: fraction of (downsampled) source points with a target point within
             ``check_distance_m`` after alignment, in ``[0, 1]``.
         rmse: RMSE of those inlier pairs, metres (inf without inliers).
-        method: ``"icp"`` (from the prior) or ``"global+icp"`` (FPFH + RANSAC, then ICP).
+        method: ``"icp"`` / ``"kiss-icp"`` (the local step from the prior) or ``"global+icp"``
+            / ``"global+kiss-icp"`` (FPFH + RANSAC, then the local step).
         accepted: passed the fitness / RMSE / size checks.
         reason: why it was rejected ("" when accepted).
         prior_fitness: fitness of ICP from the prior (tells whether the global step ran).
@@ -163,19 +184,35 @@ def _with_normals(
 
 class _Pyramid:
     """The two clouds downsampled at every scale, built once per call; normals on the target
-    only (point-to-plane ICP uses none of the source's: half the cost of a registration)."""
+    only (point-to-plane ICP uses none of the source's: half the cost of a registration).
+    kiss-icp voxelises the clouds itself, so for it only the finest scale (the check's) is built,
+    without normals."""
 
     def __init__(self, source: Any, target: Any, config: RegistrationConfig) -> None:
         self.config = config
+        self.source_xyz = np.asarray(source.points)
+        self.target_xyz = np.asarray(target.points)
+        kiss = config.method == "kiss-icp"
+        sizes = (min(config.voxel_sizes_m),) if kiss else config.voxel_sizes_m
         self.scales = [
-            (v, _with_normals(source, v, config, normals=False), _with_normals(target, v, config))
-            for v in config.voxel_sizes_m
+            (
+                v,
+                _with_normals(source, v, config, normals=False),
+                _with_normals(target, v, config, normals=not kiss),
+            )
+            for v in sizes
         ]
 
     @property
     def finest(self) -> tuple[Any, Any]:
         _, src, tgt = min(self.scales, key=lambda s: s[0])
         return src, tgt
+
+    def local(self, init: np.ndarray) -> np.ndarray:
+        """The configured local step from ``init``; the final ``T_target_source``."""
+        if self.config.method == "kiss-icp":
+            return kiss_transform(self.source_xyz, self.target_xyz, init, self.config.kiss)
+        return self.icp(init)
 
     def icp(self, init: np.ndarray) -> np.ndarray:
         """Point-to-plane ICP coarse to fine from ``init``; the final ``T_target_source``."""
@@ -291,19 +328,19 @@ def register(
     if min(len(fine_src.points), len(fine_tgt.points)) < config.min_points:
         sizes = (len(fine_src.points), len(fine_tgt.points))
         reason = f"too few points after downsampling (source, target) = {sizes}"
-        return Registration(prior, 0.0, float("inf"), "icp", False, reason)
+        return Registration(prior, 0.0, float("inf"), config.method, False, reason)
 
-    transform = pyramid.icp(prior)
+    transform = pyramid.local(prior)
     fitness, rmse = pyramid.evaluate(transform)
     prior_fitness = fitness
-    method: Method = "icp"
+    method: Method = config.method
     if config.global_fallback and fitness < config.global_below_fitness:
-        log.debug("ICP from the prior: fitness %.3f; trying FPFH + RANSAC", fitness)
-        candidate = pyramid.icp(global_transform(src, tgt, config))
+        log.debug("%s from the prior: fitness %.3f; trying FPFH + RANSAC", method, fitness)
+        candidate = pyramid.local(global_transform(src, tgt, config))
         cand_fitness, cand_rmse = pyramid.evaluate(candidate)
         if (cand_fitness, -cand_rmse) > (fitness, -rmse):
             transform, fitness, rmse = candidate, cand_fitness, cand_rmse
-            method = "global+icp"
+            method = "global+kiss-icp" if config.method == "kiss-icp" else "global+icp"
     reason = _verdict(fitness, rmse, config)
     return Registration(
         transform,
