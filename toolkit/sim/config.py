@@ -48,6 +48,20 @@ class SimConfig:
     )
     traversal_gap_s: float = param(900.0, "pause between traversals of one session [s]")
     lateral_offset_m: float = param(1.5, "traversals drive up to +- this off the centre line [m]")
+    query_reverse: float = param(
+        0.0, "share of each query season's traversals driven against the route's direction [0-1]"
+    )
+    query_route_share: tuple[float, float] = param(
+        (1.0, 1.0),
+        "min / max share of the route a query traversal covers, starting anywhere along it "
+        "(partial, shifted routes) [0-1]",
+    )
+    query_footpath: float = param(
+        0.0, "share of each query season's traversals walked on the footpath, not the road [0-1]"
+    )
+    footpath_offset_m: float = param(
+        1.6, "footpath centre beyond the kerb (kerb-side fixtures stand within 1 m of it) [m]"
+    )
     heading_jitter_deg: float = param(1.0, "std of the smooth heading wobble [deg]")
     pose_noise_m: float = param(0.05, "std of the written ground-truth position error [m]")
     pose_noise_deg: float = param(0.2, "std of the written ground-truth heading error [deg]")
@@ -179,6 +193,34 @@ class SimConfig:
             "gives more than 65535 scans per traversal (pedestrian ids would collide)",
         )
         check(self.construction_sites >= 0, "construction_sites", "must be >= 0")
+        for name in ("query_reverse", "query_footpath"):
+            check(0.0 <= getattr(self, name) <= 1.0, name, "must be in [0, 1]")
+        lo_share, hi_share = self.query_route_share
+        check(
+            0.1 <= lo_share <= hi_share <= 1.0,
+            "query_route_share",
+            "must be 0.1 <= min <= max <= 1",
+        )
+        check(
+            self.query_footpath == 0 or 1.4 <= self.footpath_offset_m,
+            "footpath_offset_m",
+            "must be >= 1.4 m: kerb-side poles and bins stand up to 1.0 m beyond the kerb",
+        )
+        check(
+            self.query_footpath == 0
+            or self.footpath_offset_m + 2.5 <= 0.6 * self.sidewalk_m + 1e-9,
+            "sidewalk_m",
+            "is too narrow for the footpath: the street trees stand 0.6 * sidewalk_m beyond the "
+            "kerb, conifers reaching 2.4 m nearer; needs footpath_offset_m + 2.5 <= "
+            "0.6 * sidewalk_m",
+        )
+        # Kerb parking: cars up to 2.05 m wide centred 1.2 m inside the kerb.
+        check(
+            self.lateral_offset_m + 0.3 <= self.road_half_width_m - 2.25,
+            "lateral_offset_m",
+            "drives into the kerb-side parked cars: needs lateral_offset_m <= "
+            "road_half_width_m - 2.55",
+        )
         check(self.pedestrians_per_scan >= 0, "pedestrians_per_scan", "must be >= 0")
 
 

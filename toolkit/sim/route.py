@@ -19,6 +19,14 @@ import numpy as np
 from toolkit.core.errors import ConfigError
 from toolkit.sim.config import MAP_SEASON, SEASONS, SESSION_START_UTC, SimConfig
 from toolkit.sim.terrain import Terrain
+from toolkit.sim.variants import (
+    Variant,
+    cut,
+    draw_variants,
+    has_variants,
+    offset_polyline,
+    route_polyline,
+)
 
 #: Radius of the rounded turns at intersections [m] (the road is 10 m wide).
 TURN_RADIUS_M = 6.0
@@ -191,7 +199,10 @@ class Traversal:
         route_arc: float64 ``[S]`` arc length of the route centre line at each scan [m].
         gt_stamps: int64 ``[G]`` ground-truth row times, ``groundtruth_rate_hz`` apart.
         gt_poses: float64 ``[G, 4, 4]`` written (noisy) ``T_world_sensor`` at those times.
-        offset_m: the traversal's mean lateral offset from the centre line (left positive).
+        offset_m: the traversal's mean lateral offset from the centre line (left of the
+            route's own direction positive, also when it is driven in reverse).
+        variant: how a query traversal departs from the map season's drive (None: it
+            does not; :mod:`toolkit.sim.variants`).
     """
 
     season: str
@@ -202,6 +213,7 @@ class Traversal:
     gt_stamps: np.ndarray
     gt_poses: np.ndarray
     offset_m: float
+    variant: Variant | None = None
 
 
 def session_start_us(date: str) -> int:
@@ -270,6 +282,29 @@ def on_terrain(
     return xyz, np.stack([np.arctan(left), -np.arctan(ahead), yaw], axis=1)
 
 
+def _variant_line(
+    roads: RoadNetwork, variant: Variant, offset_m: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """A varied traversal's line ``[M, 2]`` (in driving order, with its wobble) and the route
+    arc ``[M]`` of each sample: the road's offset centre line, or the footpath (the mitred
+    offset polyline, rounded), cut to the variant's share of the route and maybe reversed."""
+    if variant.footpath:
+        corners = route_polyline(roads.nodes, roads.route_nodes, roads.centre[-1])
+        line, heading = _fillet(offset_polyline(corners, offset_m), TURN_RADIUS_M)
+        from scipy.spatial import cKDTree
+
+        u = roads.arc[cKDTree(roads.centre).query(line)[1]]
+        base = 0.0
+    else:
+        line, heading, u, base = roads.centre, roads.heading, roads.arc, offset_m
+    normal = np.stack([-np.sin(heading), np.cos(heading)], axis=1)
+    index = cut(line, u, roads.length_m, variant)
+    # The wobble follows the line's own arc: the route arc of a footpath's inner corner jumps.
+    own = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
+    wobble = _smooth_noise(rng, own[index], 0.15, 60.0)
+    return line[index] + (base + wobble)[:, None] * normal[index], u[index]
+
+
 def plan_traversal(
     cfg: SimConfig,
     roads: RoadNetwork,
@@ -279,14 +314,19 @@ def plan_traversal(
     start_us: int,
     rng: np.random.Generator,
     terrain: Terrain | None = None,
+    variant: Variant | None = None,
 ) -> Traversal:
     """Stamps, true poses and noisy ground-truth rows of one traversal starting at ``start_us``
-    (on ``terrain``: the platform's height, roll and pitch follow the ground)."""
+    (on ``terrain``: the platform's height, roll and pitch follow the ground; ``variant``: a
+    reversed, partial or footpath traversal, :mod:`toolkit.sim.variants`)."""
     terrain = terrain or Terrain.flat()
-    u = roads.arc
-    wobble = _smooth_noise(rng, u, 0.15, 60.0)
-    normal = np.stack([-np.sin(roads.heading), np.cos(roads.heading)], axis=1)
-    path = roads.centre + (offset_m + wobble)[:, None] * normal
+    if variant is None or variant.plain:
+        u = roads.arc
+        wobble = _smooth_noise(rng, u, 0.15, 60.0)
+        normal = np.stack([-np.sin(roads.heading), np.cos(roads.heading)], axis=1)
+        path = roads.centre + (offset_m + wobble)[:, None] * normal
+    else:
+        path, u = _variant_line(roads, variant, offset_m, rng)
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
     d = np.gradient(path, axis=0)
     heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
@@ -316,7 +356,15 @@ def plan_traversal(
     gxyz, grpy = on_terrain(terrain, gxy, gyaw, cfg.body_height_m)
     gt = rpy_stack(gxyz + np.stack(noise[:3], axis=1), grpy + np.stack(noise[3:], axis=1))
     return Traversal(
-        season, index, start_us + rel_us, poses, route_arc, start_us + gt_rel_us, gt, offset_m
+        season,
+        index,
+        start_us + rel_us,
+        poses,
+        route_arc,
+        start_us + gt_rel_us,
+        gt,
+        offset_m,
+        variant,
     )
 
 
@@ -326,20 +374,33 @@ def plan_sessions(
     """All traversals: ``map_traversals`` in the map season, ``query_traversals`` elsewhere.
 
     Map-season offsets are spread evenly over ``+-lateral_offset_m`` (shuffled), so the held-out
-    last traversal is not at the edge of what training saw; query seasons draw theirs uniformly.
-    Traversals of one session are ``traversal_gap_s`` apart.
+    last traversal is not at the edge of what training saw; query seasons draw theirs uniformly
+    (footpath traversals: ``road_half_width_m + footpath_offset_m`` on a side drawn at random)
+    and may be reversed or partial (:mod:`toolkit.sim.variants`). Traversals of one session
+    are ``traversal_gap_s`` apart.
     """
     out: dict[str, list[Traversal]] = {}
+    # Variants draw from a child generator (spawning draws nothing from ``rng``): a world
+    # without them plans exactly as before, and one with them keeps the same map season.
+    varied = rng.spawn(1)[0] if has_variants(cfg) else None
     for season in SEASONS:
         n = cfg.map_traversals if season == MAP_SEASON else cfg.query_traversals
         if season == MAP_SEASON and n > 1:
             offsets = rng.permutation(np.linspace(-cfg.lateral_offset_m, cfg.lateral_offset_m, n))
         else:
             offsets = rng.uniform(-cfg.lateral_offset_m, cfg.lateral_offset_m, n)
+        variants: list[Variant | None] = [None] * n
+        if varied is not None and season != MAP_SEASON:
+            variants = list(draw_variants(cfg, n, varied))
+            for k, v in enumerate(variants):
+                if v is not None and v.footpath:  # the sidewalk of a side drawn at random
+                    side = 1.0 if varied.random() < 0.5 else -1.0
+                    offsets[k] = side * (cfg.road_half_width_m + cfg.footpath_offset_m)
         start = session_start_us(season)
         trips: list[Traversal] = []
         for k in range(n):
-            trip = plan_traversal(cfg, roads, season, k, float(offsets[k]), start, rng, terrain)
+            offset = float(offsets[k])
+            trip = plan_traversal(cfg, roads, season, k, offset, start, rng, terrain, variants[k])
             trips.append(trip)
             start = int(trip.gt_stamps[-1]) + int(cfg.traversal_gap_s * 1e6)
         out[season] = trips

@@ -344,6 +344,14 @@ class World:
         lateral[crossing] = rng.uniform(-hw + 0.5, hw - 0.5, int(crossing.sum()))
         xy, heading = self.roads.at(trip.route_arc[index] + d_arc)
         xy = xy + lateral[:, None] * np.stack([-np.sin(heading), np.cos(heading)], axis=1)
+        # A footpath traversal walks among them: nobody stands within 1 m of the sensor (the
+        # rays would start inside them). Road traversals never come that near a sidewalk.
+        near = np.linalg.norm(xy - trip.poses[index, :2, 3], axis=1) < 1.0
+        if near.any():
+            step = np.where(d_arc[near] < 0, -2.5, 2.5)
+            moved, h = self.roads.at(trip.route_arc[index] + d_arc[near] + step)
+            normal = np.stack([-np.sin(h), np.cos(h)], axis=1)
+            xy[near] = moved + lateral[near, None] * normal
         radius = rng.uniform(0.2, 0.3, n)
         height = rng.uniform(1.55, 1.9, n)
         ids = dynamic_ids(season, traversal, index, n)
