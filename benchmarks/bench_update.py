@@ -52,7 +52,7 @@ def main() -> None:
     ap.add_argument("--size", default="small")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--new", default="2012-03-31", help="the new season")
-    ap.add_argument("--budget", type=float, default=0.2)
+    ap.add_argument("--survey-fraction", "--budget", type=float, default=0.2)
     ap.add_argument("--epochs", type=int, default=6, help="base classifier epochs (the demo's)")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     args = ap.parse_args()
@@ -76,7 +76,9 @@ def main() -> None:
     stack = stacks.stacks[args.new]
     halves = split_halves(stack)
     evidence = place_evidence(localizer, stack, halves.update)
-    sel = select_images(halves, SelectConfig(budget=args.budget), stack.places, evidence)
+    sel = select_images(
+        halves, SelectConfig(survey_fraction=args.survey_fraction), stack.places, evidence
+    )
     before = localized(localizer, stack, halves.evaluate).mean()
     print(
         f"{stacks.map_session} -> {args.new}: diagnosis selects {len(sel.indices)} of "

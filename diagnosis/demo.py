@@ -70,16 +70,20 @@ class DemoConfig:
         (25, 50, 75, 100), "MS sweep [px] (seed 001's 50..200 at 256 px)", ">= 1"
     )
     th_sweep: tuple[float, ...] = param((4.0, 8.0, 20.0, 40.0, 60.0), "TH sweep [%]", "[0, 100]")
-    budgets: tuple[float, ...] = param((0.05, 0.1, 0.2), "relevance-feedback budgets", "(0, 1]")
+    query_fractions: tuple[float, ...] = param(
+        (0.05, 0.1, 0.2), "relevance feedback: DSL query fractions swept", "(0, 1]",
+        was=("budgets",),
+    )  # fmt: skip
     data_truth: bool = param(True, "also make registration-based ground truth")
     multimap: bool = param(True, "run multi-map mutual diagnosis (one classifier per season)")
     maintenance: bool = param(
         True, "map maintenance: update each map with a budget of the next season (driven twice)"
     )
-    maintenance_budgets: tuple[float, ...] = param(
-        (0.05, 0.1, 0.2, 0.4), "map maintenance budgets (fractions of the update half)", "(0, 1]"
-    )
-    maintenance_draws: int = param(2, "map maintenance: random draws per budget", ">= 1")
+    survey_fractions: tuple[float, ...] = param(
+        (0.05, 0.1, 0.2, 0.4), "map maintenance: survey fractions (of the update half)", "(0, 1]",
+        was=("maintenance_budgets",),
+    )  # fmt: skip
+    maintenance_draws: int = param(2, "map maintenance: random draws per survey fraction", ">= 1")
     realism_every: int = param(40, "realism table: every k-th scan of each session", ">= 1")
     study_sides: tuple[int, ...] = param(
         (25, 50, 75, 100), "study: mask sides [px] whose localizability is measured", ">= 1"
@@ -100,8 +104,6 @@ class DemoConfig:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         if min(self.ms_sweep, default=1) < 1 or min(self.th_sweep, default=1.0) <= 0:
             raise ConfigError(f"ms_sweep {self.ms_sweep} and th_sweep {self.th_sweep} must be > 0")
-        if not all(0.0 < b <= 1.0 for b in self.budgets):
-            raise ConfigError(f"budgets must be fractions in (0, 1], got {self.budgets}")
         bad = [p for p in self.pairs if not all(p.partition(":")[::2])]
         if bad:
             raise ConfigError(f"pairs must read MAP:LIVE (e.g. 2012-01-22:2012-03-31), got {bad}")
@@ -124,7 +126,7 @@ DEMO_PRESETS: dict[str, dict[str, Any]] = {
         "windows": 16,
         "ms_sweep": (25, 50, 75),
         "th_sweep": (8.0, 20.0, 40.0),
-        "budgets": (0.1, 0.3),
+        "query_fractions": (0.1, 0.3),
         "multimap": False,
     },
 }

@@ -235,7 +235,7 @@ def sweeps(
         if "data" in pair.truths:
             out.th[name] = th_sweep(pair.detections[name], pair.truths["data"], config.th_sweep)
     out.strategies["classifier"] = strategy_curve(
-        localizers["classifier"], stacks, sub, config.budgets, folder / "classifier",
+        localizers["classifier"], stacks, sub, config.query_fractions, folder / "classifier",
         truth=truth, fusion=config.fusion,
     )  # fmt: skip
     out.strategies["retrieval"] = strategy_curve(
@@ -277,7 +277,7 @@ def maintenance(
     config: DemoConfig,
     progress: bool,
 ) -> dict[str, list[Record]]:
-    """Update each pair's map with a budget of its live season (skips seasons driven once)."""
+    """Update each pair's map with a survey fraction of its live season (skips seasons driven once)."""
     from diagnosis.update.experiment import MaintenanceConfig
     from diagnosis.update.study import maintenance_study
 
@@ -295,7 +295,7 @@ def maintenance(
         ),
         descriptor=descriptor,
         config=MaintenanceConfig(
-            budgets=config.maintenance_budgets, random_draws=config.maintenance_draws
+            survey_fractions=config.survey_fractions, random_draws=config.maintenance_draws
         ),
         detections={(p.map_session, p.live_session): p.detections for p in pairs},
         device=config.device,

@@ -46,9 +46,10 @@ class DSLConfig:
         "RANK>1 CHAIN SPATIAL (CHAIN SPATIAL: the nearest RoI next); any case, spaces, dashes "
         "or underscores",
     )
-    budget: float = param(
-        0.1, "fraction of the M x N RoI candidates to query (seed 000: 10%)", "(0, 1]"
-    )
+    query_fraction: float = param(
+        0.1, "fraction of the M x N RoI candidates to query (seed 000's budget: 10%)", "(0, 1]",
+        was=("budget",),
+    )  # fmt: skip
     seed: int = param(0, "seed of the strategies' random draws", ">= 0")
     fusion: FusionConfig = field(default_factory=FusionConfig)
     evidence: EvidenceConfig = field(default_factory=lambda: EvidenceConfig(kind="failure"))
@@ -81,7 +82,7 @@ def unused_settings(config: DSLConfig) -> dict[str, str]:
     (``mapdiag detect`` refuses such a flag when it is given)."""
     unused: dict[str, str] = {}
     if config.strategy == "FULL":
-        unused["budget"] = unused["seed"] = (
+        unused["query_fraction"] = unused["seed"] = (
             "every strategy but FULL (which queries every candidate)"
         )
     if config.evidence.kind != "failure":
@@ -202,14 +203,14 @@ class DSLResult:
         return self.n_queries * self.calls_per_candidate
 
 
-def query_budget(n_images: int, n_rois: int, budget: float) -> int:
-    """Queries a budget buys; :class:`ConfigError` when it buys none (a user's value)."""
+def query_budget(n_images: int, n_rois: int, query_fraction: float) -> int:
+    """Queries a query fraction buys; :class:`ConfigError` when it buys none (a user's value)."""
     total = n_images * n_rois
-    count = round(budget * total)
+    count = round(query_fraction * total)
     if count < 1:
         raise ConfigError(
-            f"DSL budget {budget:g} of {n_images} images x {n_rois} RoI candidates is no query "
-            f"at all; the smallest budget for {n_images} image(s) is {1 / total:.2g}"
+            f"DSL query fraction {query_fraction:g} of {n_images} images x {n_rois} RoI candidates is no query "
+            f"at all; the smallest query fraction for {n_images} image(s) is {1 / total:.2g}"
         )
     return count
 
@@ -274,7 +275,7 @@ def run_dsl(
         active[:] = True
         order = np.stack(np.meshgrid(np.arange(n), np.arange(m), indexing="ij"), -1).reshape(-1, 2)
     else:
-        count = query_budget(n, m, config.budget)
+        count = query_budget(n, m, config.query_fraction)
         centers = (rois[:, :2] + rois[:, 2:] / 2).numpy().astype(np.float64)
         state = DSLState(np.zeros((n, m), bool), centers, np.random.default_rng(config.seed))
         state.kind = kind.kind

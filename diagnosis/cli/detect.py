@@ -10,7 +10,7 @@ if TYPE_CHECKING:
     from diagnosis.change.detect import DetectConfig
 
 #: The short spellings of ``--dsl-*`` flags: hand-written flag -> the generated one's dest.
-ALIASES = {"--strategy": "dsl_strategy", "--budget": "dsl_budget"}
+ALIASES = {"--strategy": "dsl_strategy", "--budget": "dsl_query_fraction"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -40,7 +40,7 @@ def add_method_arguments(parser: argparse.ArgumentParser) -> None:
         "--strategy", help="the same as --dsl-strategy (selects --method dsl)"
     )  # fmt: skip
     parser.add_argument(
-        "--budget", type=number_in("(0, 1]", float), help="the same as --dsl-budget (selects --method dsl)"
+        "--budget", type=number_in("(0, 1]", float), help="the same as --dsl-query-fraction (selects --method dsl)"
     )  # fmt: skip
     group = parser.add_argument_group(
         "detector settings", "--dsl-* flags (and --strategy, --budget) select --method dsl; a "
@@ -61,7 +61,7 @@ def add_preset_argument(parser: argparse.ArgumentParser) -> None:
 
 
 def _resolve_aliases(args: argparse.Namespace) -> dict[str, str]:
-    """``--strategy``/``--budget`` into ``--dsl-strategy``/``--dsl-budget``; both spellings
+    """``--strategy``/``--budget`` into ``--dsl-strategy``/``--dsl-query-fraction``; both spellings
     with different values are refused. Returns generated flag -> the alias the user typed."""
     from diagnosis.change.dsl import strategy_name
     from toolkit.core.errors import ConfigError

@@ -279,14 +279,14 @@ def strategy_curve(
     localizer: Localizer,
     stacks: PreprocessResult,
     pair: PairResult,
-    budgets: Sequence[float],
+    query_fractions: Sequence[float],
     out: str | Path,
     *,
     truth: str = "exact",
     strategies: Sequence[str] | None = None,
     fusion: Any = None,
 ) -> dict[str, list[dict[str, float]]]:
-    """Relevance feedback: queries used and cell mAP per strategy and budget (cached).
+    """Relevance feedback: queries used and cell mAP per strategy and fraction (cached).
 
     The ``M x N`` candidate answers are computed once and replayed to every strategy
     (:func:`diagnosis.change.dsl.run_dsl`), which gives the same maps as querying live.
@@ -294,7 +294,7 @@ def strategy_curve(
     path = Path(out) / "strategies.json"
     stack = stacks.stacks[pair.live_session]
     key = {
-        "budgets": list(budgets),
+        "query_fractions": list(query_fractions),
         "images": pair.image_ids.tolist(),
         "truth": truth,
         "strategies": list(strategies or STRATEGIES),
@@ -312,15 +312,15 @@ def strategy_curve(
     curves: dict[str, list[dict[str, float]]] = {}
     for name in names:
         rows = []
-        for budget in [1.0] if name == "FULL" else budgets:
-            cfg = DSLConfig(strategy=name, budget=budget)
+        for fraction in [1.0] if name == "FULL" else query_fractions:
+            cfg = DSLConfig(strategy=name, query_fraction=fraction)
             if fusion is not None:
                 cfg = replace(cfg, fusion=fusion)
             result = run_dsl(localizer, images, targets, cfg, answers=full)
             s = cell_level(result.maps.numpy(), truths, cells=ScoreConfig().cells)
             rows.append(
                 {
-                    "budget": float(budget),
+                    "query_fraction": float(fraction),
                     "queries": float(result.n_queries),
                     "cell_map": s.mean_ap,
                     "cell_map51": s.mean_interp_ap,

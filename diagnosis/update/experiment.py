@@ -1,10 +1,10 @@
-"""The map-maintenance experiment: localization after updates at several budgets.
+"""The map-maintenance experiment: localization after updates at several survey fractions.
 
 For one (map, new season) pair and one localizer: localization on the evaluation half with
 no update, with ``all`` (every update-half image: the ceiling), and with each selection
-method at each budget (``random`` over several seeded draws). Every update sees only the
+method at each survey fraction (``random`` over several seeded draws). Every update sees only the
 update half (:mod:`diagnosis.update.halves`); the diagnosis is gathered once and reused by
-every budget; each arm is :func:`diagnosis.update.pipeline.update_step`, the step ``mapdiag
+every survey fraction; each arm is :func:`diagnosis.update.pipeline.update_step`, the step ``mapdiag
 update`` runs. Results per arm (its per-image hits) are cached in ``out/arms.json``, so a
 rerun skips finished arms and an interrupted one resumes; a classifier arm's checkpoints
 are removed once its hits are recorded (the experiment keeps the numbers, ``mapdiag update``
@@ -41,11 +41,13 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class MaintenanceConfig:
-    budgets: tuple[float, ...] = param(
-        (0.05, 0.1, 0.2, 0.4), "budgets: fractions of the update half"
+    survey_fractions: tuple[float, ...] = param(
+        (0.05, 0.1, 0.2, 0.4),
+        "survey fractions: fractions of the update half to re-survey",
+        was=("budgets",),
     )
     methods: tuple[str, ...] = param(("diagnosis", "random", "uniform"), "selections compared")
-    random_draws: int = param(3, "seeded draws of the random selection per budget")
+    random_draws: int = param(3, "seeded draws of the random selection per survey fraction")
     eval_traversals: int = param(1, "last traversals of the new season: the evaluation half")
     bootstrap: int = param(2000, "paired bootstrap resamples over evaluation images")
     selection: SelectConfig = field(default_factory=SelectConfig)
@@ -53,8 +55,8 @@ class MaintenanceConfig:
     database: IndexUpdateConfig = field(default_factory=IndexUpdateConfig)
 
     def __post_init__(self) -> None:
-        if not self.budgets or self.random_draws < 1 or self.bootstrap < 100:
-            raise ValueError("need budgets, random_draws >= 1 and bootstrap >= 100")
+        if not self.survey_fractions or self.random_draws < 1 or self.bootstrap < 100:
+            raise ValueError("need survey_fractions, random_draws >= 1 and bootstrap >= 100")
 
 
 @dataclass
@@ -62,7 +64,7 @@ class Arm:
     """One update and its localization on the evaluation half."""
 
     method: str
-    budget: float
+    survey_fraction: float
     draw: int
     images: int
     places: int
@@ -75,7 +77,7 @@ class Arm:
     def to_dict(self) -> dict[str, Any]:
         return {
             "method": self.method,
-            "budget": self.budget,
+            "survey_fraction": self.survey_fraction,
             "draw": self.draw,
             "images": self.images,
             "places": self.places,
@@ -87,7 +89,7 @@ class Arm:
         hits = np.frombuffer(str(d["hits"]).encode(), dtype=np.uint8) == ord("1")
         return cls(
             d["method"],
-            float(d["budget"]),
+            float(d["survey_fraction"]),
             int(d["draw"]),
             int(d["images"]),
             int(d["places"]),
@@ -109,43 +111,46 @@ class MaintenanceResult:
     evidence: dict[str, Any]
     bootstrap: int = 2000
 
-    def runs(self, method: str, budget: float | None = None) -> list[Arm]:
+    def runs(self, method: str, survey_fraction: float | None = None) -> list[Arm]:
         return [
             a
             for a in self.arms
-            if a.method == method and (budget is None or abs(a.budget - budget) < 1e-9)
+            if a.method == method
+            and (survey_fraction is None or abs(a.survey_fraction - survey_fraction) < 1e-9)
         ]
 
-    def hits(self, method: str, budget: float | None = None) -> np.ndarray:
+    def hits(self, method: str, survey_fraction: float | None = None) -> np.ndarray:
         """float ``[E]``: per-image success, averaged over the method's draws."""
-        return np.mean([a.hits for a in self.runs(method, budget)], axis=0)
+        return np.mean([a.hits for a in self.runs(method, survey_fraction)], axis=0)
 
-    def accuracy(self, method: str, budget: float | None = None) -> float:
-        return float(self.hits(method, budget).mean())
+    def accuracy(self, method: str, survey_fraction: float | None = None) -> float:
+        return float(self.hits(method, survey_fraction).mean())
 
-    def recovery(self, method: str, budget: float) -> float:
+    def recovery(self, method: str, survey_fraction: float) -> float:
         """The fraction of ``all``'s gain over no update that ``method`` reaches."""
         gain = self.accuracy("all") - self.accuracy("none")
         return (
-            (self.accuracy(method, budget) - self.accuracy("none")) / gain if gain else float("nan")
+            (self.accuracy(method, survey_fraction) - self.accuracy("none")) / gain
+            if gain
+            else float("nan")
         )
 
-    def gain(self, a: str, b: str, budget: float) -> tuple[float, float, float]:
+    def gain(self, a: str, b: str, survey_fraction: float) -> tuple[float, float, float]:
         """``(mean, low, high)`` of ``a``'s accuracy gain over ``b`` (paired, 95%)."""
         return mean_difference(
-            self.hits(a, budget), self.hits(b, budget), resamples=self.bootstrap
+            self.hits(a, survey_fraction), self.hits(b, survey_fraction), resamples=self.bootstrap
         ).as_tuple()
 
     @property
-    def budgets(self) -> list[float]:
-        return sorted({a.budget for a in self.arms if a.method not in ("none", "all")})
+    def survey_fractions(self) -> list[float]:
+        return sorted({a.survey_fraction for a in self.arms if a.method not in ("none", "all")})
 
     def rows(self) -> list[dict[str, Any]]:
-        """One row per budget: accuracy per method, recovery, gains with intervals."""
+        """One row per survey fraction: accuracy per method, recovery, gains with intervals."""
         out = []
         methods = sorted({a.method for a in self.arms} - {"none", "all"})
-        for b in self.budgets:
-            row: dict[str, Any] = {"budget": b}
+        for b in self.survey_fractions:
+            row: dict[str, Any] = {"survey_fraction": b}
             for m in methods:
                 row[m] = self.accuracy(m, b)
             if "diagnosis" in methods:
@@ -179,11 +184,11 @@ class MaintenanceResult:
         )
         lines = [
             head,
-            f"{'budget':>7}{'diagnosis':>10}{'random':>8}{'uniform':>8}{'recovered':>10}"
+            f"{'survey':>7}{'diagnosis':>10}{'random':>8}{'uniform':>8}{'recovered':>10}"
             f"{'diag-random [95%]':>24}{'diag-uniform [95%]':>24}",
         ]
         for r in self.rows():
-            cells = [f"{100 * r['budget']:>6.0f}%"]
+            cells = [f"{100 * r['survey_fraction']:>6.0f}%"]
             cells += [
                 f"{r.get(m, float('nan')):>{w}.3f}"
                 for m, w in (("diagnosis", 10), ("random", 8), ("uniform", 8))
@@ -198,7 +203,7 @@ class MaintenanceResult:
 
 def _arm_plan(config: MaintenanceConfig) -> list[tuple[str, float, int]]:
     plan = [("none", 0.0, 0), ("all", 1.0, 0)]
-    for b in config.budgets:
+    for b in config.survey_fractions:
         for m in config.methods:
             draws = config.random_draws if m == "random" else 1
             plan += [(m, float(b), d) for d in range(draws)]
@@ -256,20 +261,20 @@ def maintenance_experiment(
         radius, where=lambda name: out / "runs" / name, keep=False, progress=progress,
     )  # fmt: skip
     arms: list[Arm] = []
-    for method, budget, draw in _arm_plan(config):
-        name = f"{method}-{budget:g}-{draw}"
+    for method, survey_fraction, draw in _arm_plan(config):
+        name = f"{method}-{survey_fraction:g}-{draw}"
         if name not in done:
             if method == "none":
                 hits, n_images, n_places = run(None, name), 0, 0
             else:
                 # the plan starts with the none arm: the localization before any update
                 step = update_step(
-                    diagnosis, _arm_selection(config.selection, method, budget, draw), run,
+                    diagnosis, _arm_selection(config.selection, method, survey_fraction, draw), run,
                     name=name, before=arms[0].hits,
                 )  # fmt: skip
                 hits, n_images = step.after, len(step.selection.indices)
                 n_places = len(step.selection.places)
-            done[name] = Arm(method, budget, draw, n_images, n_places, hits).to_dict()
+            done[name] = Arm(method, survey_fraction, draw, n_images, n_places, hits).to_dict()
             write_json(path, {"key": key, "arms": done})
             log.info("%s %s: %s %.3f", kind, name, metric_name(localizer, radius), hits.mean())
         arms.append(Arm.from_dict(done[name]))
@@ -286,8 +291,13 @@ def maintenance_experiment(
     )
 
 
-def _arm_selection(base: SelectConfig, method: str, budget: float, draw: int) -> SelectConfig:
-    """The selection of one arm: ``method`` at ``budget``, seeded per draw."""
+def _arm_selection(
+    base: SelectConfig, method: str, survey_fraction: float, draw: int
+) -> SelectConfig:
+    """The selection of one arm: ``method`` at ``survey_fraction``, seeded per draw."""
     return replace(
-        base, select=method, budget=min(max(budget, 1e-9), 1.0), seed=base.seed * 1000 + draw
+        base,
+        select=method,
+        survey_fraction=min(max(survey_fraction, 1e-9), 1.0),
+        seed=base.seed * 1000 + draw,
     )

@@ -81,7 +81,7 @@ class UpdateResult:
     def render(self) -> str:
         m = self.metrics
         return (
-            f"{m['select']} at {100 * m['budget']:.0f}%: {m['images']} of {m['update_images']} "
+            f"{m['select']} at {100 * m['survey_fraction']:.0f}%: {m['images']} of {m['update_images']} "
             f"update-half images of {m['new_session']} in {m['places']} places; "
             f"{m['localizer']} {m['metric']} on the evaluation half ({m['eval_images']} images) "
             f"{m['before']:.3f} -> {m['after']:.3f} ({m['after'] - m['before']:+.3f}) -> "
@@ -251,7 +251,7 @@ def _update(
     )
     metrics = {
         "select": selection.method,
-        "budget": selection.budget,
+        "survey_fraction": selection.survey_fraction,
         "images": len(selection.indices),
         "places": len(selection.places),
         "update_images": len(halves.update),

@@ -17,7 +17,7 @@ from toolkit.render.report import Section, Table
 
 METHODS = ("diagnosis", "random", "uniform")
 TABLE_HEADER = [
-    "pair", "localizer", "metric", "budget", "images", "no update", "all", "diagnosis",
+    "pair", "localizer", "metric", "survey", "images", "no update", "all", "diagnosis",
     "random", "uniform", "recovered", "diag - random [95%]", "diag - uniform [95%]",
 ]  # fmt: skip
 
@@ -31,7 +31,7 @@ def _gain(g: Sequence[float] | None) -> str:
 
 
 def table_rows(results: Mapping[str, Sequence[Mapping[str, Any]]]) -> list[list[str]]:
-    """One row per (pair, localizer, budget)."""
+    """One row per (pair, localizer, survey fraction)."""
     rows = []
     for pair, by_loc in results.items():
         for r in by_loc:
@@ -41,8 +41,8 @@ def table_rows(results: Mapping[str, Sequence[Mapping[str, Any]]]) -> list[list[
                         pair,
                         r["localizer"],
                         r["metric"],
-                        f"{100 * row['budget']:.0f}%",
-                        str(round(row["budget"] * r["update_images"])),
+                        f"{100 * row['survey_fraction']:.0f}%",
+                        str(round(row["survey_fraction"] * r["update_images"])),
                         _f(r["none"]),
                         _f(r["all"]),
                         *(_f(row.get(m)) for m in METHODS),
@@ -61,15 +61,17 @@ def plot_budget_curves(
     fig = Figure(figsize=(4.2 * len(by_loc), 3.4))
     axes = fig.subplots(1, len(by_loc), squeeze=False)[0]
     for ax, r in zip(axes, by_loc):
-        budgets = [100 * row["budget"] for row in r["rows"]]
+        survey_fractions = [100 * row["survey_fraction"] for row in r["rows"]]
         for m in METHODS:
             ys = [row.get(m) for row in r["rows"]]
             if all(y is not None for y in ys):
-                ax.plot(budgets, ys, marker="o", markersize=3, label=m)
+                ax.plot(survey_fractions, ys, marker="o", markersize=3, label=m)
         ax.axhline(r["all"], color="k", ls="--", lw=0.8, label="all (ceiling)")
         ax.axhline(r["none"], color="grey", ls=":", lw=0.8, label="no update")
         ax.set(
-            xlabel="budget [% of the update half]", ylabel=r["metric"], title=f"{r['localizer']}"
+            xlabel="survey fraction [% of the update half]",
+            ylabel=r["metric"],
+            title=f"{r['localizer']}",
         )
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
@@ -93,7 +95,7 @@ def maintenance_section(
         text=[
             "The new season is driven twice: its first traversal is the update half (what "
             "may be re-surveyed and trained on), its second the evaluation half (never seen "
-            "by the selection or the update). A budget buys that fraction of the update "
+            "by the selection or the update). A survey fraction buys that fraction of the update "
             "half: 'diagnosis' spends it on the images where the map's localizer fails, "
             "ranked by their own failure and their place's evidence (the localizer's own "
             "failures, multi-map inconsistency with earlier maps, change-map mass), 'random' "

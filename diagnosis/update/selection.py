@@ -35,9 +35,10 @@ class SelectConfig:
     select: Literal["diagnosis", "random", "uniform", "all"] = param(
         "diagnosis", "diagnosis, random, uniform or all"
     )
-    budget: float = param(
-        0.2, "fraction of the new season's update-half images to re-survey", "(0, 1]"
-    )
+    survey_fraction: float = param(
+        0.2, "fraction of the new season's update-half images to re-survey", "(0, 1]",
+        was=("budget",),
+    )  # fmt: skip
     unit: Literal["image", "place"] = param(
         "image",
         "diagnosis: images ranked by their place's evidence, then their own failure (image), "
@@ -58,7 +59,7 @@ class Selection:
     """The chosen update images (sorted stack indices) and how they were chosen."""
 
     method: str
-    budget: float
+    survey_fraction: float
     indices: np.ndarray
     order: np.ndarray  # the images in the order they were chosen
     places: tuple[int, ...]  # the places re-surveyed, in that order
@@ -66,18 +67,18 @@ class Selection:
     def to_dict(self) -> dict[str, Any]:
         return {
             "method": self.method,
-            "budget": self.budget,
+            "survey_fraction": self.survey_fraction,
             "images": len(self.indices),
             "indices": self.indices.tolist(),
             "places": list(self.places),
         }
 
 
-def budget_count(budget: float, available: int) -> int:
-    """Images a budget buys: ``round(budget * available)``, at least 1, at most all."""
-    if not 0.0 < budget <= 1.0:
-        raise ConfigError(f"budget must be in (0, 1], got {budget}")
-    return int(min(available, max(1, round(budget * available))))
+def budget_count(fraction: float, available: int) -> int:
+    """Images a survey fraction buys: ``round(fraction * available)``, at least 1, at most all."""
+    if not 0.0 < fraction <= 1.0:
+        raise ConfigError(f"survey fraction must be in (0, 1], got {fraction}")
+    return int(min(available, max(1, round(fraction * available))))
 
 
 def diagnosis_order(evidence: PlaceEvidence, config: SelectConfig) -> np.ndarray:
@@ -149,11 +150,11 @@ def select_images(
     stack_places: np.ndarray,
     evidence: PlaceEvidence | None = None,
 ) -> Selection:
-    """Spend ``config.budget`` of the update half with ``config.select`` (module docstring).
+    """Spend ``config.survey_fraction`` of the update half with ``config.select`` (module docstring).
 
     Args:
         halves: the new session's update / evaluation halves.
-        config: method, budget, seed, evidence weights.
+        config: method, survey fraction, seed, evidence weights.
         stack_places: int ``[N]`` place id of every image of the new session's stack.
         evidence: the diagnosis (needed by ``diagnosis`` only).
     """
@@ -162,10 +163,10 @@ def select_images(
     n = (
         len(halves.update)
         if config.select == "all"
-        else budget_count(config.budget, len(halves.update))
+        else budget_count(config.survey_fraction, len(halves.update))
     )
     order = np.asarray(SELECTIONS[config.select](halves, n, config, evidence), dtype=np.int64)
     halves.check_unseen(order, f"selection {config.select!r}")
     places = tuple(dict.fromkeys(int(p) for p in np.asarray(stack_places)[order]))
-    budget = 1.0 if config.select == "all" else config.budget
-    return Selection(config.select, budget, np.sort(order), order, places)
+    fraction = 1.0 if config.select == "all" else config.survey_fraction
+    return Selection(config.select, fraction, np.sort(order), order, places)

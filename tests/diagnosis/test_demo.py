@@ -28,7 +28,7 @@ def demo_run(tiny_world: Path, tmp_path_factory: pytest.TempPathFactory) -> Demo
         descriptor_epochs=1,
         ms_sweep=(25, 50),
         th_sweep=(8.0, 20.0),
-        budgets=(0.1,),
+        query_fractions=(0.1,),
         multimap=True,
     )
     return run_demo(out, config, progress=False)
@@ -147,7 +147,7 @@ def test_a_real_nclt_root_runs_on_the_data_truth(tiny_world: Path, tmp_path: Pat
     root = nclt_copy(tiny_world, tmp_path / "nclt")
     config = demo_config(
         "quick", data=str(root), pairs=("2012-01-22:2012-03-31",), classifier_epochs=2,
-        descriptor_epochs=1, ms_sweep=(25,), th_sweep=(20.0,), budgets=(0.1,),
+        descriptor_epochs=1, ms_sweep=(25,), th_sweep=(20.0,), query_fractions=(0.1,),
     )  # fmt: skip
     result = run_demo(tmp_path / "demo", config, progress=False)
     metrics = result.metrics

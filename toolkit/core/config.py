@@ -24,15 +24,18 @@ from toolkit.core.errors import ConfigError
 T = TypeVar("T")
 
 
-def param(default: Any, help: str, valid: str | None = None) -> Any:
+def param(default: Any, help: str, valid: str | None = None, was: tuple[str, ...] = ()) -> Any:
     """A dataclass field with a default, a help line (shown by ``--help``) and, for numbers,
     the valid range ``valid`` (``"> 0"``, ``">= 1"``, ``"[0, 1)"``, ...; each element of a
     tuple). A float field must be finite. :func:`from_dict` checks every field; a class's
     ``__post_init__`` calls :func:`check_fields` so that direct construction is checked too.
+
+    ``was``: the field's former names. Stored configs that use one still load, and each is a
+    second spelling of the same flag (one argparse option, so the two cannot disagree).
     """
     if isinstance(default, (list, dict, set)):
         raise TypeError("use a tuple (immutable) for sequence defaults")
-    metadata: dict[str, Any] = {"help": help}
+    metadata: dict[str, Any] = {"help": help, "was": tuple(was)}
     if valid is not None:
         metadata["valid"] = Range.parse(valid)
     return dataclasses.field(default=default, metadata=metadata)
@@ -214,7 +217,7 @@ def from_dict(cls: type[T], data: Mapping[str, Any] | None = None, **overrides: 
     """Build ``cls`` from a mapping; unknown keys raise :class:`ConfigError` listing valid ones."""
     if not _is_dataclass_type(cls):
         raise TypeError(f"{cls!r} is not a dataclass")
-    merged = {**(data or {}), **overrides}
+    merged = _renamed(cls, {**(data or {}), **overrides})
     hints = _hints(cls)
     names = [f.name for f in dataclasses.fields(cls) if f.init]  # type: ignore[arg-type]
     unknown = sorted(set(merged) - set(names))
@@ -234,6 +237,24 @@ def from_dict(cls: type[T], data: Mapping[str, Any] | None = None, **overrides: 
         if isinstance(exc, ConfigError):
             raise
         raise ConfigError(f"{cls.__name__}: {exc}") from exc
+
+
+def _renamed(cls: type, merged: dict[str, Any]) -> dict[str, Any]:
+    """Former field names (``param(was=...)``) under their current name; both spellings
+    with different values are refused."""
+    out = dict(merged)
+    for f in dataclasses.fields(cls):
+        for old in f.metadata.get("was", ()):
+            if old not in out:
+                continue
+            value = out.pop(old)
+            if f.name in out and out[f.name] != value:
+                raise ConfigError(
+                    f"{cls.__name__}: {old!r} is the former name of {f.name!r}; they disagree "
+                    f"({value!r} vs {out[f.name]!r}), give one of them"
+                )
+            out[f.name] = value
+    return out
 
 
 def replace(obj: T, **changes: Any) -> T:
@@ -288,7 +309,7 @@ def add_arguments(
             add_arguments(parser, tp, prefix=f"{prefix}{f.name}_")
             continue
         default = f.default if f.default is not dataclasses.MISSING else None
-        flag = _flag(prefix, f.name)
+        flags = [_flag(prefix, name) for name in (f.name, *f.metadata.get("was", ()))]
         dest = (prefix + f.name).replace("-", "_")
         origin = get_origin(tp)
         # argparse %-formats help strings: a literal "%" ("10%") must be doubled.
@@ -297,19 +318,19 @@ def add_arguments(
         shown = f"{help_text} ({rule}default: {_plain(default)})".replace("%", "%%")
         if tp is bool:
             parser.add_argument(
-                flag, dest=dest, action=argparse.BooleanOptionalAction, default=None, help=shown
+                *flags, dest=dest, action=argparse.BooleanOptionalAction, default=None, help=shown
             )
         elif origin is Literal:
             parser.add_argument(
-                flag, dest=dest, choices=list(get_args(tp)), default=None, help=shown
+                *flags, dest=dest, choices=list(get_args(tp)), default=None, help=shown
             )
         elif origin is tuple:
             args = get_args(tp)
             elem = args[0]
             nargs: Any = "+" if (len(args) == 2 and args[1] is Ellipsis) else len(args)
-            parser.add_argument(flag, dest=dest, type=elem, nargs=nargs, default=None, help=shown)
+            parser.add_argument(*flags, dest=dest, type=elem, nargs=nargs, default=None, help=shown)
         elif tp in (int, float, str, Path):
-            parser.add_argument(flag, dest=dest, type=tp, default=None, help=shown)
+            parser.add_argument(*flags, dest=dest, type=tp, default=None, help=shown)
 
 
 def from_args(cls: type[T], args: argparse.Namespace, *, prefix: str = "", base: Any = None) -> T:
@@ -335,7 +356,10 @@ def from_args(cls: type[T], args: argparse.Namespace, *, prefix: str = "", base:
     except FieldError as exc:  # name the flag the user typed, not the library's field
         dest = (prefix + exc.name).replace("-", "_")
         if exc.flag is None and exc.owner == cls.__name__ and hasattr(args, dest):
-            raise exc.for_flag(_flag(prefix, exc.name)) from None
+            fields = dataclasses.fields(cls)  # type: ignore[arg-type]
+            was = next(f.metadata.get("was", ()) for f in fields if f.name == exc.name)
+            spelled = " / ".join(_flag(prefix, name) for name in (exc.name, *was))
+            raise exc.for_flag(spelled) from None
         raise
 
 

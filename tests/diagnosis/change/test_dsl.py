@@ -80,17 +80,21 @@ def test_errors(images: torch.Tensor) -> None:
     ):
         DSLConfig("BEST")
     with pytest.raises(
-        ValueError, match=r"DSLConfig.budget must be a number in \(0, 1\] \(got 0.0\)"
+        ValueError, match=r"DSLConfig.query_fraction must be a number in \(0, 1\] \(got 0.0\)"
     ):
-        DSLConfig(budget=0.0)
+        DSLConfig(query_fraction=0.0)
     with pytest.raises(ValueError, match="no query at all"):
-        run_dsl(StaticFractionLocalizer(), images[:1], [0], DSLConfig("RANDOM", budget=0.01))
+        run_dsl(
+            StaticFractionLocalizer(), images[:1], [0], DSLConfig("RANDOM", query_fraction=0.01)
+        )
 
 
 def test_a_budget_of_no_query_is_a_user_error(images: torch.Tensor) -> None:
     """Regression: ``detect --method dsl --budget 0.001`` died with a ValueError traceback."""
-    with pytest.raises(ConfigError, match=r"DSL budget 0.01 of 1 images x 24 .* is 0.042"):
-        run_dsl(StaticFractionLocalizer(), images[:1], [0], DSLConfig("RANDOM", budget=0.01))
+    with pytest.raises(ConfigError, match=r"DSL query fraction 0.01 of 1 images x 24 .* is 0.042"):
+        run_dsl(
+            StaticFractionLocalizer(), images[:1], [0], DSLConfig("RANDOM", query_fraction=0.01)
+        )
 
 
 @pytest.mark.parametrize("name", ["RANDOM", "RANK>1", "RANK>AVG", "RANK>1 CHAIN SPATIAL"])

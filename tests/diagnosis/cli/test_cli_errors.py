@@ -102,7 +102,7 @@ ROWS: dict[str, tuple[list[str], list[str], tuple[list[str], str], list[str]]] =
             "--no-progress",
         ],
         ["--wfm-windows", "x"],
-        (["--dsl-budget", "2"], "--dsl-budget must be a number in (0, 1]"),
+        (["--dsl-budget", "2"], "--dsl-query-fraction / --dsl-budget must be a number in (0, 1]"),
         ["--truth", "oracle"],
     ),
     "multimap": (

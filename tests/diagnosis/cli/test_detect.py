@@ -96,7 +96,7 @@ def test_unknown_preset_is_refused() -> None:
         (["--wfm-windows", "-3"], "--wfm-windows must be an integer >= 1"),
         (["--wfm-fusion-entropy-threshold", "nan"], "--wfm-fusion-entropy-threshold must be"),
         (["--live-every", "0"], "--live-every must be an integer >= 1"),
-        (["--dsl-budget", "0"], "--dsl-budget must be a number in (0, 1] (got 0.0)"),
+        (["--dsl-budget", "0"], "--dsl-query-fraction / --dsl-budget must be a number in (0, 1] (got 0.0)"),
         (["--budget", "1.5"], "argument --budget: must be a finite number in (0, 1] (got 1.5)"),
         (["--strategy", "BEST"], "--strategy must be one of FULL, RANDOM, RANK>1, RANK>AVG"),
     ],
@@ -132,7 +132,7 @@ def _detect_config(argv: list[str]) -> object:
         (["--method", "dsl", "--preset", "paper"], ["--preset paper", "--method dsl"]),
         (
             ["--budget", "0.2", "--dsl-budget", "0.5"],
-            ["--budget 0.2 and --dsl-budget 0.5 disagree"],
+            ["--budget 0.2 and --dsl-query-fraction 0.5 disagree"],
         ),
         (["--strategy", "CHAIN", "--dsl-strategy", "RANDOM"], ["--strategy CHAIN", "disagree"]),
     ],
@@ -154,7 +154,7 @@ def test_budget_and_strategy_are_aliases_of_the_dsl_flags() -> None:
     short = _detect_config(["--budget", "0.2", "--strategy", "RANDOM"])
     long = _detect_config(["--dsl-budget", "0.2", "--dsl-strategy", "RANDOM"])
     assert both.method == short.method == long.method == "dsl"  # type: ignore[attr-defined]
-    assert short == long and both.dsl.budget == 0.2  # type: ignore[attr-defined]
+    assert short == long and both.dsl.query_fraction == 0.2  # type: ignore[attr-defined]
     assert _detect_config([]).method == "wfm"  # type: ignore[attr-defined]
 
 

@@ -20,7 +20,10 @@ def _numeric_flags() -> list[tuple[str, str, str]]:
         for action in _command_parser(command)._actions:
             if action.option_strings and action.type in (int, float):
                 bad = "nan" if action.type is float else "-1"
-                cases.append((command, action.option_strings[-1], bad))
+                long = next(
+                    s for s in action.option_strings if s.startswith("--")
+                )  # not a former name
+                cases.append((command, long, bad))
     return cases
 
 
@@ -98,7 +101,7 @@ def test_hand_written_flags_name_their_range(
         (["multimap", "{t}/s", "--classifier", "c", "--out", "{t}/o", "--flag-threshold", "2"],
          "--flag-threshold must be a number in [0, 1] (got 2.0)"),
         (["update", "{t}/s", "--map", "a", "--new", "b", "--checkpoint", "c", "--out", "{t}/o",
-          "--budget", "0"], "--budget must be a number in (0, 1] (got 0.0)"),
+          "--budget", "0"], "--survey-fraction / --budget must be a number in (0, 1] (got 0.0)"),
         (["update", "{t}/s", "--map", "a", "--new", "b", "--checkpoint", "c", "--out", "{t}/o",
           "--classifier-lr", "-1"], "--classifier-lr must be a number > 0 (got -1.0)"),
     ],

@@ -14,7 +14,7 @@ def test_an_arm_survives_its_dict_form() -> None:
     assert d["hits"] == "1011"
     back = Arm.from_dict(d)
     assert back.hits.tolist() == [True, False, True, True] and back.accuracy == 0.75
-    assert (back.method, back.budget, back.draw, back.images, back.places) == (
+    assert (back.method, back.survey_fraction, back.draw, back.images, back.places) == (
         "random",
         0.2,
         1,
@@ -24,7 +24,9 @@ def test_an_arm_survives_its_dict_form() -> None:
 
 
 def test_the_plan_has_one_arm_per_method_and_budget_and_draws_for_random() -> None:
-    cfg = MaintenanceConfig(budgets=(0.1, 0.2), methods=("diagnosis", "random"), random_draws=3)
+    cfg = MaintenanceConfig(
+        survey_fractions=(0.1, 0.2), methods=("diagnosis", "random"), random_draws=3
+    )
     plan = _arm_plan(cfg)
     # none + all, then per budget: diagnosis once and random 3 times -> 2 + 2 * 4
     assert len(plan) == 10 and plan[:2] == [("none", 0.0, 0), ("all", 1.0, 0)]

@@ -25,7 +25,7 @@ class TestUpdateStep:
             return np.array([selection is not None] * 3)
 
         diagnosis = Diagnosis(stack, halves, ev)  # type: ignore[arg-type]
-        cfg = SelectConfig(select="diagnosis", budget=2 / 7)
+        cfg = SelectConfig(select="diagnosis", survey_fraction=2 / 7)
         step = update_step(diagnosis, cfg, run, name="arm")
         assert calls == [(None, "none"), ([3, 4], "arm")]  # before, then the update
         assert step.selection.indices.tolist() == [3, 4]

@@ -13,7 +13,7 @@ def test_one_row_per_budget_with_gains_and_missing_values() -> None:
         "none": 0.5,
         "all": 0.9,
         "rows": [
-            {"budget": 0.25, "diagnosis": 0.8, "random": 0.6, "recovery": 0.75,
+            {"survey_fraction": 0.25, "diagnosis": 0.8, "random": 0.6, "recovery": 0.75,
              "gain_vs_random": [0.2, 0.05, 0.35]},
         ],
     }  # fmt: skip

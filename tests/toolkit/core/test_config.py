@@ -121,3 +121,34 @@ class TestArguments:
         add_arguments(parser, Percent)
         text = parser.format_help()
         assert "(seed 000: 10%)" in text and "(default: 50%)" in text
+
+
+@dataclass(frozen=True)
+class Renamed:
+    query_fraction: float = param(0.1, "fraction queried", "(0, 1]", was=("budget",))
+
+
+class TestFormerNames:
+    """A renamed field (``param(was=...)``): stored configs and the old flag still work."""
+
+    def test_a_stored_config_with_the_former_name_loads(self) -> None:
+        assert from_dict(Renamed, {"budget": 0.3}).query_fraction == 0.3
+        assert from_dict(Renamed, {"budget": 0.3, "query_fraction": 0.3}).query_fraction == 0.3
+
+    def test_both_names_with_different_values_are_refused(self) -> None:
+        with pytest.raises(ConfigError, match="'budget' is the former name of 'query_fraction'"):
+            from_dict(Renamed, {"budget": 0.3, "query_fraction": 0.5})
+
+    def test_the_former_flag_is_the_same_option(self) -> None:
+        parser = argparse.ArgumentParser()
+        add_arguments(parser, Renamed)
+        old = from_args(Renamed, parser.parse_args(["--budget", "0.4"]))
+        new = from_args(Renamed, parser.parse_args(["--query-fraction", "0.4"]))
+        assert old == new == Renamed(0.4)
+        assert "--query-fraction QUERY_FRACTION, --budget QUERY_FRACTION" in parser.format_help()
+
+    def test_an_error_names_both_spellings(self) -> None:
+        parser = argparse.ArgumentParser()
+        add_arguments(parser, Renamed)
+        with pytest.raises(ConfigError, match=r"--query-fraction / --budget must be a number"):
+            from_args(Renamed, parser.parse_args(["--budget", "2"]))
