@@ -104,8 +104,8 @@ def draw(
     if config.occlusion_probability > 0:
         hit = torch.rand(n, generator=generator) < config.occlusion_probability
         start = torch.rand(n, generator=generator) * 360.0
-        width = torch.rand(n, generator=generator) * config.occlusion_deg * hit
-        occlusion = torch.stack([start, width], 1)
+        span = torch.rand(n, generator=generator) * config.occlusion_deg * hit
+        occlusion = torch.stack([start, span], 1)
     windows = torch.stack([top, left, side, side], 1)
     return AugmentParams(masked, erase, windows, shift, angle, occlusion)
 
