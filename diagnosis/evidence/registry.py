@@ -21,7 +21,12 @@ function from the same inputs to per-pixel maps and per-window values (higher = 
   full image's inside it (up to the first layers' few-pixel reach across its border), so one
   forward pass per image answers every window: no query is made.
 
-Only the twin kinds can find removed objects (a live image shows them as empty space); their
+* ``learned`` (issue 19): as ``twin-features``, through a change network trained on the map
+  season alone to tell pasted objects from cross-traversal nuisance
+  (:mod:`diagnosis.evidence.learn_change`; weights file ``model``), with the same ``twins``,
+  ``tolerance_m`` and ``region``.
+
+Only the twin kinds (and ``learned``) can find removed objects (a live image shows them as empty space); their
 map twin is the localizer's own map data (classifier: its training images; retrieval: its
 database), never a separately built background model.
 """
@@ -48,7 +53,8 @@ class EvidenceConfig:
         "twin-features",
         "evidence of change: twin-features (the localizer's features against the map's), "
         "twin-answers (its answers to live and map windows), twin-failure (live minus map "
-        "window failure) or failure (the live window's failure, the seeds')",
+        "window failure), failure (the live window's failure, the seeds') or learned (a "
+        "change network trained on the map season, against the map's: --wfm-evidence-model)",
     )
     level: int = param(
         0, "twin-features: feature map compared (0 = the localizer's finest)", ">= 0"
@@ -65,6 +71,11 @@ class EvidenceConfig:
     twins: int = param(
         5, "twin-features: map images compared, nearest first; a change differs from all", ">= 1"
     )
+    model: str = param(
+        "",
+        "learned: the change network's weights file (change.safetensors, trained on the map "
+        "season by diagnosis.evidence.learn_change.train_change_net)",
+    )
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -76,7 +87,7 @@ class EvidenceConfig:
 
     @property
     def needs_twin(self) -> bool:
-        return self.kind.startswith("twin-")
+        return self.kind.startswith("twin-") or self.kind == "learned"
 
 
 @dataclass
@@ -200,21 +211,27 @@ def twin_features(x: EvidenceInputs, config: EvidenceConfig, fusion: FusionConfi
     loc = x.localizer
     if not isinstance(loc, FeatureLocalizer):
         raise ValueError(f"{type(loc).__name__} shows no feature maps (needs feature_maps)")
+    levels = len(loc.feature_maps(x.images[:1]))
+    if config.level >= levels:
+        raise ValueError(f"feature level {config.level}: the localizer has {levels} levels")
+    return twin_distance(x, config, lambda images: loc.feature_maps(images)[config.level])
+
+
+def twin_distance(
+    x: EvidenceInputs, config: EvidenceConfig, features: Callable[[torch.Tensor], torch.Tensor]
+) -> Evidence:
+    """Features ``[B, D, h, w]`` of the live images against those of their ``config.twins``
+    map twins: per cell the smallest :func:`feature_distance` over the twins, upsampled to
+    pixels; a window's value its mean over the ``config.region`` pixels (module docstring)."""
     views = _views(x)
     if views.shape[1] < config.twins:
-        raise ValueError(f"twin-features compares {config.twins} twins, {views.shape[1]} given")
-    live = loc.feature_maps(x.images)
-    if config.level >= len(live):
-        raise ValueError(f"feature level {config.level}: the localizer has {len(live)} levels")
-    a = live[config.level]
+        raise ValueError(f"{config.kind} compares {config.twins} twins, {views.shape[1]} given")
+    a = features(x.images)
     h, w = x.images.shape[-2:]
     cell_m = x.resolution_m * h / a.shape[-2]
     tolerance = int(config.tolerance_m // cell_m + 1e-9)
     d = torch.stack(
-        [
-            feature_distance(a, loc.feature_maps(views[:, k])[config.level], tolerance)
-            for k in range(config.twins)
-        ]
+        [feature_distance(a, features(views[:, k]), tolerance) for k in range(config.twins)]
     ).amin(0)  # what any of the map's views shows is no change
     maps = F.interpolate(d[:, None], size=(h, w), mode="bilinear", align_corners=False)[:, 0]
     if config.region == "all":
@@ -226,6 +243,12 @@ def twin_features(x: EvidenceInputs, config: EvidenceConfig, fusion: FusionConfi
     return Evidence(maps.float(), values, None)
 
 
+def learned(x: EvidenceInputs, config: EvidenceConfig, fusion: FusionConfig) -> Evidence:
+    from diagnosis.evidence.learned import learned_evidence
+
+    return learned_evidence(x, config, fusion)
+
+
 EvidenceKind = Callable[[EvidenceInputs, EvidenceConfig, FusionConfig], Evidence]
 
 #: kind name -> function (module docstring). A new kind is one entry.
@@ -234,6 +257,7 @@ EVIDENCE: dict[str, EvidenceKind] = {
     "twin-failure": twin_failure,
     "twin-answers": twin_answers,
     "twin-features": twin_features,
+    "learned": learned,
 }
 
 

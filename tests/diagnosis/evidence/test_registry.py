@@ -85,7 +85,7 @@ class TestRegionMeans:
 
 
 def test_registry_and_config() -> None:
-    assert set(EVIDENCE) == {"failure", "twin-failure", "twin-answers", "twin-features"}
+    assert set(EVIDENCE) == {"failure", "twin-failure", "twin-answers", "twin-features", "learned"}
     assert EvidenceConfig().kind in EVIDENCE and EvidenceConfig().needs_twin
     assert not EvidenceConfig(kind="failure").needs_twin
     with pytest.raises(ValueError, match=">= 0"):

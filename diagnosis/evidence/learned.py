@@ -1,0 +1,56 @@
+"""The ``learned`` evidence kind: live images against their map twins through a change network.
+
+The comparison is ``twin-features``' (:func:`diagnosis.evidence.registry.twin_distance`: the
+smallest distance over the ``twins`` nearest map views, matched within ``tolerance_m``), but
+the features are those of a network trained on the map season to move with change and stay
+put under nuisance (:mod:`diagnosis.evidence.learn_change`), read from the weights file
+``EvidenceConfig.model``. A ``head`` network reads the diagnosed localizer's feature maps, an
+``own`` one the BEV images.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from diagnosis.change.fusion import FusionConfig
+from diagnosis.evidence.learn_change import ChangeNet, load_change_net
+from diagnosis.evidence.registry import Evidence, EvidenceConfig, EvidenceInputs, twin_distance
+from toolkit.core.errors import ConfigError
+
+_LOADED: dict[tuple[str, int, int], ChangeNet] = {}
+
+
+def change_net(path: str | Path) -> ChangeNet:
+    """The change network of a weights file, loaded once per file content (size, mtime)."""
+    p = Path(path)
+    if not str(path):
+        raise ConfigError(
+            "evidence 'learned' needs the change network: give --wfm-evidence-model "
+            "(a change.safetensors trained on the map season)"
+        )
+    if not p.is_file():
+        raise ConfigError(f"{p}: no change network weights file here")
+    stat = p.stat()
+    key = (str(p.resolve()), stat.st_size, stat.st_mtime_ns)
+    if key not in _LOADED:
+        _LOADED.clear()
+        _LOADED[key] = load_change_net(p)
+    return _LOADED[key]
+
+
+def learned_evidence(x: EvidenceInputs, config: EvidenceConfig, fusion: FusionConfig) -> Evidence:
+    """The ``learned`` kind (module docstring): maps ``[B, H, W]``, window values ``[B, M]``."""
+    net = change_net(config.model)
+    if net.config.backbone == "own" and x.images.shape[1] != net.in_channels:
+        raise ConfigError(
+            f"{config.model}: trained on {net.in_channels}-channel images, "
+            f"these have {x.images.shape[1]}"
+        )
+
+    def features(images: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            return net(images, x.localizer)
+
+    return twin_distance(x, config, features)
