@@ -128,6 +128,12 @@ ROWS: dict[str, tuple[list[str], list[str], tuple[list[str], str], list[str]]] =
         (["--budget", "2"], "budget"),
         ["--select", "best"],
     ),
+    "paste-changes": (
+        ["{inp}", "--out", "{out}"],
+        ["--seed", "x"],
+        (["--added", "-1"], "--added must be an integer >= 0"),
+        ["--format", "las"],
+    ),
 }
 KINDS = ("missing path", "wrong type", "out of range", "unknown choice")
 
