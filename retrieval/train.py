@@ -48,9 +48,10 @@ from retrieval.losses import (
     generator_adversarial_loss,
     total_generator_loss,
 )
+from retrieval.mining import hardest_negatives, mined_order
 from retrieval.train_config import PRESETS, DescriptorTrainConfig, descriptor_config
-from retrieval.training_data import DescriptorData, pair_augmentation
-from retrieval.validation import recall_at_1
+from retrieval.training_data import DescriptorData, monitor_sets, pair_augmentation
+from retrieval.validation import SELECT_METRIC, recall_at_1, validate
 from toolkit.core.config import to_dict
 from toolkit.core.errors import ConfigError
 from toolkit.core.runfolder import Overwrite
@@ -87,8 +88,6 @@ __all__ = [  # the configuration and the data live in their own modules; still i
 ]
 
 log = logging.getLogger(__name__)
-
-SELECT_METRIC = "val_recall1"
 
 
 @contextmanager
@@ -200,7 +199,10 @@ class DescriptorTraining:
         aug_gen = epoch_generator(cfg.seed, epoch, stream=2)
         pairs = self.data.pairs
         candidates = pairs.draw(cand_gen)
-        batches = list(epoch_batches(len(pairs), cfg.batch_size, order_gen, Dist()))
+        if self.config.mining.active:
+            batches = self.mined_batches(order_gen)
+        else:
+            batches = list(epoch_batches(len(pairs), cfg.batch_size, order_gen, Dist()))
         self.g_net.train()
         self.d_net.train()
         running = RunningMean()
@@ -215,6 +217,17 @@ class DescriptorTraining:
         if self.config.loss.adversarial:
             self.sched_d.step()
         return {**running.means(), "lr": float(self.opt_g.param_groups[0]["lr"])}
+
+    def mined_batches(self, generator: torch.Generator) -> list[np.ndarray]:
+        """The epoch's global batches, each anchor beside its hardest negatives in a feature
+        cache of the current ``G`` (:mod:`retrieval.mining`; one forward pass over the
+        anchors, unaugmented). Every rank computes the same cache, so the same batches."""
+        anchors, cfg = self.data.pairs.anchors, self.config.mining
+        kw = {"batch_size": self.config.embed_batch_size, "device": self.device}
+        z = embed_stack(self.g, self.data.stack, anchors, **kw)  # type: ignore[arg-type]
+        hard = hardest_negatives(z, self.xy[anchors], cfg.hard_negatives, cfg.negative_radius_m)
+        order, b = mined_order(hard, generator), self.config.train.batch_size
+        return [order[s : s + b] for s in range(0, len(order) - b + 1, b)]
 
     def step(
         self, orig: np.ndarray, cand: np.ndarray, aug: tuple[AugmentParams, AugmentParams]
@@ -300,33 +313,8 @@ class DescriptorTraining:
         )
 
     def validate(self) -> dict[str, float]:
-        """Recall@1 at ``val_radius_m`` of the validation images against the training images
-        of the *other* traversals (``val_other_traversals``).
-
-        Why other traversals: a validation image's own traversal holds its neighbours 2 m
-        away, which any descriptor retrieves (on the tiny world recall saturated at 20 of 21
-        after two epochs and stopped telling checkpoints apart), while the held-out traversal
-        and the query seasons are always another drive. Every rank computes it (same
-        weights, same answer), so all ranks agree on ``best``.
-        """
-        stack, val, db = self.data.stack, self.data.splits.val, self.data.database
-        kw = {"batch_size": self.config.embed_batch_size, "device": self.device}
-        zq = embed_stack(self.g, stack, val, **kw)  # type: ignore[arg-type]
-        zd = embed_stack(self.g, stack, db, **kw)  # type: ignore[arg-type]
-        groups = (
-            (stack.traversals[val], stack.traversals[db])
-            if self.config.val_other_traversals
-            else (None, None)
-        )
-        recall, counted = recall_at_1(
-            zq, self.xy[val], zd, self.xy[db], self.config.val_radius_m, *groups
-        )
-        if counted == 0:
-            log.warning(
-                "validation: no validation image has a database image within %.1f m",
-                self.config.val_radius_m,
-            )
-        return {SELECT_METRIC: recall, "val_queries": float(counted)}
+        """:func:`retrieval.validation.validate`: the selection metric (and the monitor)."""
+        return validate(self.g, self.data, self.config, self.device)
 
 
 @dataclass
@@ -392,6 +380,12 @@ def train_descriptor(
         torch.set_num_threads(config.train.threads)
     stack = _map_stack(stacks)
     data = DescriptorData.from_stack(stack, config)
+    if config.monitor_every and not isinstance(stacks, ImageStack):
+        data.monitor = monitor_sets(
+            stacks if isinstance(stacks, PreprocessResult) else open_stacks(stacks),
+            data,
+            config.monitor_every,
+        )
     log.info(
         "descriptor: %s; %d train / %d val / %d test images, database %d, input %s",
         data.pairs.describe(),

@@ -11,6 +11,7 @@ from typing import Any, Literal
 
 from retrieval.descriptor import DescriptorConfig
 from retrieval.losses import LossConfig
+from retrieval.mining import MiningConfig
 from retrieval.pairs import PairConfig
 from toolkit.core.config import check_fields, from_dict, param, to_dict
 from toolkit.core.errors import ConfigError
@@ -24,6 +25,7 @@ class DescriptorTrainConfig:
     model: DescriptorConfig = field(default_factory=DescriptorConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     pairs: PairConfig = field(default_factory=PairConfig)
+    mining: MiningConfig = field(default_factory=MiningConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     split: SplitConfig = field(default_factory=SplitConfig)
     train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=20, batch_size=32))
@@ -46,6 +48,12 @@ class DescriptorTrainConfig:
     val_other_traversals: bool = param(
         True, "validation retrieves from the other traversals only (as test queries must)"
     )
+    monitor_every: int = param(
+        0,
+        "log recall@1 of every k-th image of the held-out map traversal and of each query "
+        "season per epoch (information only, never selects; 0 = off)",
+        ">= 0",
+    )
     pair_masks: Literal["one", "both"] = param(
         "one",
         "masks per pair: one (at most one member masked: a masked query against an unmasked "
@@ -60,11 +68,34 @@ class DescriptorTrainConfig:
             raise ValueError(f"val_radius_m must be positive, got {self.val_radius_m}")
 
 
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+#: The recipe from the anchors (issue 17), at the demo's schedule (5 epochs; ``long``: 15):
+#: hard negatives from a feature cache refreshed each epoch in every anchor's batch
+#: (BEVPlace++: 10 beyond 7 m), a uniform 0-360 deg yaw of every training image (BEVPlace++)
+#: with GeM's orderless pooling, so the descriptor answers a place seen turned, a sector
+#: occlusion of half the images (LoGG3D-Net), L_self alone (``conlocgan`` adds L_desc and
+#: L_adv), the CPU preset's rate halved after 4 epochs.
+RECIPE: dict[str, Any] = {
+    "lr": 1e-4,
+    "lr_step_epochs": 4,
+    "train": {"epochs": 5},
+    "loss": {"losses": "self"},
+    "mining": {"hard_negatives": 10, "negative_radius_m": 7.0},
+    "augment": {"yaw_probability": 1.0, "occlusion_probability": 0.5},
+}
+
 #: Named presets (nested overrides of the defaults). ``paper``: seed 002's choices (VGG16, the
 #: raw-cosine ratio anchored on originals only, every other sample a negative, loss weights
 #: 0.1, d_lambda 0.5 m); ``self`` / ``self+desc``: the loss ablations; ``cpu``: the default network at
 #: 5x the paper's learning rate, which converges in the few epochs a CPU affords (on the tiny
-#: world 1e-3 collapsed every descriptor onto one direction within two steps).
+#: world 1e-3 collapsed every descriptor onto one direction within two steps); ``recipe``,
+#: ``long``: the recipe above; ``conlocgan``: the recipe with seed 002's three losses.
 PRESETS: dict[str, dict[str, Any]] = {
     "default": {},
     "cpu": {"lr": 1e-4, "lr_step_epochs": 10},
@@ -81,14 +112,10 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
     "self": {"loss": {"losses": "self"}},
     "self+desc": {"loss": {"losses": "self+desc"}},
+    "recipe": RECIPE,
+    "long": _merge(RECIPE, {"train": {"epochs": 15}, "lr_step_epochs": 8}),
+    "conlocgan": _merge(RECIPE, {"loss": {"losses": "full"}}),
 }
-
-
-def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
 
 
 def descriptor_config(preset: str = "default", **overrides: Any) -> DescriptorTrainConfig:

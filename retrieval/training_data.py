@@ -9,7 +9,7 @@ draws the shifts, rotations and masks of a global batch of pairs (:mod:`toolkit.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -17,6 +17,7 @@ import torch
 from retrieval.pairs import Pairs, database_indices, mine_pairs
 from retrieval.train_config import DescriptorTrainConfig
 from toolkit.core.errors import DatasetError
+from toolkit.image.preprocess import PreprocessResult
 from toolkit.image.stacks import ImageStack
 from toolkit.learn import augment
 from toolkit.learn.augment import AugmentParams
@@ -31,6 +32,8 @@ class DescriptorData:
     splits: Splits
     pairs: Pairs  # ids are stack indices of the training split
     database: np.ndarray  # int64 stack indices: the validation database (training images)
+    #: information only, never selection: query set name -> (stack, indices) (see validation)
+    monitor: dict[str, tuple[ImageStack, np.ndarray]] = field(default_factory=dict)
 
     @classmethod
     def from_stack(cls, stack: ImageStack, config: DescriptorTrainConfig) -> DescriptorData:
@@ -50,6 +53,20 @@ class DescriptorData:
             database_indices(stack.xy[train], config.database_spacing_m, stack.traversals[train])
         ]
         return cls(stack, splits, pairs, db)
+
+
+def monitor_sets(
+    stacks: PreprocessResult, data: DescriptorData, every: int
+) -> dict[str, tuple[ImageStack, np.ndarray]]:
+    """Every ``every``-th image of the map season's held-out traversal (``held-out``) and of
+    each other session in ``stacks`` (by session name): the learning curves' query sets."""
+    out = {}
+    if len(data.splits.test):
+        out["held-out"] = (data.stack, data.splits.test[::every])
+    for name, stack in stacks.stacks.items():
+        if name != data.stack.session and len(stack):
+            out[name] = (stack, np.flatnonzero(stack.places >= 0)[::every])
+    return out
 
 
 def pair_augmentation(

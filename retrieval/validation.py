@@ -1,16 +1,30 @@
 """How a training run validates its descriptor: recall@1 of L1 nearest-neighbour retrieval.
 
-:meth:`retrieval.train.DescriptorTraining.validate` chooses the checkpoint on it (seed 002
-IV-C: recall@1 at 5 m); the protocol is :func:`retrieval.evaluate.recall_at_n`'s.
+:func:`validate` (what :meth:`retrieval.train.DescriptorTraining.validate` runs after every
+epoch) chooses the checkpoint on it (seed 002 IV-C: recall@1 at 5 m) over the map season's
+validation split only; the protocol is :func:`retrieval.evaluate.recall_at_n`'s. With
+``monitor_every`` it also logs, for information only and never for selection, recall@1 of
+every k-th image of the map season's held-out traversal and of each query season against the
+same database (the learning curves of the demo's report).
 """
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import torch
 
+from retrieval.descriptor import Descriptor
+from retrieval.embed import embed_stack
 from retrieval.evaluate import Exclusion, recall_at_n
+from retrieval.train_config import DescriptorTrainConfig
+from retrieval.training_data import DescriptorData
 from toolkit.core.errors import DatasetError
+
+log = logging.getLogger(__name__)
+
+SELECT_METRIC = "val_recall1"
 
 
 def recall_at_1(
@@ -58,3 +72,39 @@ def recall_at_1(
     )
     counted = result.protocol.queries - result.protocol.without_positive[0]
     return (result.at(radius_m, 1) if counted else 0.0), counted
+
+
+def validate(
+    g: Descriptor, data: DescriptorData, config: DescriptorTrainConfig, device: torch.device
+) -> dict[str, float]:
+    """Recall@1 at ``val_radius_m`` of the validation images against the training images of
+    the *other* traversals (``val_other_traversals``), plus the monitor's ``r1 <set>``.
+
+    Why other traversals: a validation image's own traversal holds its neighbours 2 m
+    away, which any descriptor retrieves (on the tiny world recall saturated at 20 of 21
+    after two epochs and stopped telling checkpoints apart), while the held-out traversal
+    and the query seasons are always another drive. Every rank computes it (same
+    weights, same answer), so all ranks agree on ``best``.
+    """
+    stack, val, db = data.stack, data.splits.val, data.database
+    xy = np.asarray(stack.xy, dtype=np.float64)
+    kw = {"batch_size": config.embed_batch_size, "device": device}
+    zq = embed_stack(g, stack, val, **kw)  # type: ignore[arg-type]
+    zd = embed_stack(g, stack, db, **kw)  # type: ignore[arg-type]
+    groups = (
+        (stack.traversals[val], stack.traversals[db])
+        if config.val_other_traversals
+        else (None, None)
+    )
+    recall, counted = recall_at_1(zq, xy[val], zd, xy[db], config.val_radius_m, *groups)
+    if counted == 0:
+        log.warning(
+            "validation: no validation image has a database image within %.1f m",
+            config.val_radius_m,
+        )
+    out = {SELECT_METRIC: recall, "val_queries": float(counted)}
+    for name, (query_stack, items) in data.monitor.items():
+        zm = embed_stack(g, query_stack, items, **kw)  # type: ignore[arg-type]
+        r, _ = recall_at_1(zm, query_stack.xy[items], zd, xy[db], config.val_radius_m)
+        out[f"r1 {name}"] = r
+    return out

@@ -197,3 +197,21 @@ def test_cli_user_error_is_one_line(tmp_path: Path, capsys: Any) -> None:
 if __name__ == "__main__":
     # Worker of test_two_processes_match_one, launched by torchrun.
     train_descriptor(ImageStack(sys.argv[1]), sys.argv[2], worker_config(), progress=False)
+
+
+def test_mined_batches_hold_each_anchor_beside_its_hardest_negatives(stack: ImageStack) -> None:
+    from retrieval.mining import hardest_negatives
+
+    config = tiny_config(mining={"hard_negatives": 3, "negative_radius_m": 7.0})
+    task = DescriptorTraining(config, DescriptorData.from_stack(stack, config), Dist())
+    batches = task.mined_batches(torch.Generator().manual_seed(0))
+    anchors = task.data.pairs.anchors
+    assert all(len(b) == 8 for b in batches) and len(batches) == len(anchors) // 8
+    flat = np.concatenate(batches)
+    assert len(set(flat.tolist())) == len(flat)  # no anchor twice in an epoch
+    z = embed_stack(task.g, stack, anchors)
+    hard = hardest_negatives(z, task.xy[anchors], 3, 7.0)
+    first = batches[0]
+    assert first[1:4].tolist() == hard[first[0]].tolist()  # the cache of the current G
+    assert (np.linalg.norm(task.xy[anchors[first[1:4]]] - task.xy[anchors[first[0]]], axis=1)
+            > 7.0).all()  # fmt: skip

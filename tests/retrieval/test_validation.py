@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from retrieval.validation import recall_at_1
+from retrieval.validation import recall_at_1, validate
 from toolkit.core.errors import DatasetError
+from toolkit.image.stacks import ImageStack
 
 
 def test_recall_at_1_known_values() -> None:
@@ -38,3 +39,21 @@ def test_recall_at_1_leaves_out_the_query_traversal() -> None:
     assert recall_at_1(qz, qxy, dz, dxy, 5.0, q_groups, db_groups) == (0.0, 1)
     with pytest.raises(ValueError, match="both query_groups and db_groups"):
         recall_at_1(qz, qxy, dz, dxy, 5.0, q_groups)
+
+
+def test_validate_logs_the_monitor_sets_without_selecting_on_them(stack: ImageStack) -> None:
+    import torch
+
+    from retrieval.train import DescriptorData, DescriptorTraining
+    from tests.fixtures.descriptor import tiny_config
+    from toolkit.learn.training import Dist
+
+    config = tiny_config(monitor_every=2)
+    data = DescriptorData.from_stack(stack, config)
+    task = DescriptorTraining(config, data, Dist())
+    plain = validate(task.g, data, config, torch.device("cpu"))
+    data.monitor = {"held-out": (stack, data.splits.test[::2])}
+    out = validate(task.g, data, config, torch.device("cpu"))
+    assert set(out) == {"val_recall1", "val_queries", "r1 held-out"}
+    assert out["val_recall1"] == plain["val_recall1"]  # the monitor never changes selection
+    assert 0.0 <= out["r1 held-out"] <= 1.0
