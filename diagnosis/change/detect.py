@@ -25,6 +25,7 @@ import torch
 import torch.distributed as torch_dist
 
 from diagnosis.change.dsl import DSLConfig, run_dsl
+from diagnosis.change.dufomap import DufomapConfig
 from diagnosis.change.fusion import query_values
 from diagnosis.change.wfm import ChangeMaps, WFMConfig, check_image_size, detect_wfm
 from diagnosis.evidence.engine import localize
@@ -55,10 +56,15 @@ class LiveConfig:
 
 @dataclass(frozen=True)
 class DetectConfig:
-    method: Literal["wfm", "dsl"] = param("wfm", "wfm (seed 001) or dsl (seed 000)")
+    method: Literal["wfm", "dsl", "dufomap"] = param(
+        "wfm",
+        "wfm (seed 001), dsl (seed 000) or dufomap (the ray-casting peer: both sessions' raw "
+        "scans and poses, no localizer; region windows from --wfm-*)",
+    )
     live: LiveConfig = field(default_factory=LiveConfig)
     wfm: WFMConfig = field(default_factory=WFMConfig)
     dsl: DSLConfig = field(default_factory=DSLConfig)
+    dufomap: DufomapConfig = field(default_factory=DufomapConfig)
 
 
 def live_indices(stack: ImageStack, config: LiveConfig) -> np.ndarray:
@@ -185,6 +191,11 @@ def detect(
             same key; "stale": keep one of the same key).
     """
     config = config or DetectConfig()
+    if config.method == "dufomap":
+        raise ConfigError(
+            "--method dufomap asks no localizer: it reads both sessions' raw scans "
+            "(diagnosis.change.dufomap_detect.detect_dufomap)"
+        )
     if config.method == "wfm":
         check_image_size(config.wfm, *stack.shape[1:])
     dist = dist or Dist()

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from diagnosis.change.detect import DetectConfig
+    from toolkit.image.preprocess import PreprocessResult
 
 #: The short spellings of ``--dsl-*`` flags: hand-written flag -> the generated one's dest.
 ALIASES = {"--strategy": "dsl_strategy", "--budget": "dsl_query_fraction"}
@@ -18,7 +19,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("stacks", type=Path, help="output folder of `mapdiag preprocess`")
     parser.add_argument("--live", required=True, help="live session to diagnose")
     parser.add_argument("--localizer", choices=["classifier", "retrieval"], default="classifier")
-    parser.add_argument("--checkpoint", type=Path, required=True, help="model checkpoint")
+    parser.add_argument(
+        "--checkpoint", type=Path, help="model checkpoint (required but for --method dufomap)"
+    )
+    parser.add_argument(
+        "--map", help="--method dufomap: the map session (default: the checkpoint's map, else "
+        "the stacks' map session)",
+    )  # fmt: skip
     parser.add_argument("--index", type=Path, help="retrieval: the map's `mapdiag index` folder")
     parser.add_argument("--out", type=Path, required=True, help="detection folder to write")
     parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
@@ -107,6 +114,10 @@ def config_from_args(args: argparse.Namespace) -> DetectConfig:
     if method == "dsl" and args.preset is not None:
         raise ConfigError(f"--preset {args.preset} sets the WFM detector: --method dsl reads none")
     unused = {path: f"--method {other}" for path in flags if path.startswith(f"{other}.")}
+    if method != "dufomap":
+        unused.update({p: "--method dufomap" for p in flags if p.startswith("dufomap.")})
+    else:
+        return config  # it reads --dufomap-*, --live-* and the --wfm-* windows (region level)
     settings = (
         wfm.unused_settings(config.wfm) if method == "wfm" else dsl.unused_settings(config.dsl)
     )
@@ -132,6 +143,10 @@ def run(args: argparse.Namespace) -> int:
     stacks = open_stacks(args.stacks)
     if args.live not in stacks.stacks:
         raise ConfigError(f"no live session {args.live!r} in {args.stacks} ({list(stacks.stacks)})")
+    if config.method == "dufomap":
+        return _run_dufomap(args, config, stacks)
+    if args.checkpoint is None:
+        raise ConfigError("--checkpoint is required (the localizer's), but for --method dufomap")
     dist = init_distributed(resolve_device(args.device))
     localizer, map_session = load_localizer(
         args.localizer,
@@ -157,4 +172,23 @@ def run(args: argparse.Namespace) -> int:
             f"{config.method}: {len(detection.maps)} change maps of {args.live} (map "
             f"{map_session or '?'}), {args.localizer} top-1 {acc['top1']:.3f} -> {args.out}"
         )
+    return 0
+
+
+def _run_dufomap(args: argparse.Namespace, config: DetectConfig, stacks: PreprocessResult) -> int:
+    from diagnosis.change.dufomap_detect import detect_dufomap
+    from toolkit.learn.checkpoint import read_header
+
+    recorded = ""  # the classifier's header names its map session
+    if args.checkpoint is not None and args.localizer == "classifier":
+        recorded = str(read_header(args.checkpoint).get("map_session", ""))
+    map_session = args.map or recorded or stacks.map_session
+    detection = detect_dufomap(
+        stacks, args.live, map_session, args.out, config=config.dufomap, live=config.live,
+        wfm=config.wfm, overwrite=args.overwrite, progress=not args.no_progress,
+    )  # fmt: skip
+    print(
+        f"dufomap: {len(detection.maps)} change maps of {args.live} (map {map_session}), "
+        f"{detection.meta['seconds_per_image']:.2f} s per image -> {args.out}"
+    )
     return 0

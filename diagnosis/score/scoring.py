@@ -331,10 +331,11 @@ def nothing_to_score(truths: Sequence[CellTruth]) -> str | None:
 def render_scores(title: str, scores: dict[str, Any]) -> str:
     """A few lines: every AP beside its positive rate (the random baseline's expected AP)."""
     c, r = scores["cell"], scores["region"]
+    top1 = scores.get("localizer_top1")
+    asked = "no localizer (a peer)" if top1 is None else f"localizer top-1 {top1:.3f}"
     lines = [
         title,
-        f"  localizer top-1 {scores.get('localizer_top1', float('nan')):.3f}"
-        f" on {scores['images']} live images",
+        f"  {asked} on {scores['images']} live images",
         f"  cell   mAP {c['map']:.3f}  mAP51 {c['map51']:.3f}  (positive rate "
         f"{c['positive_rate']:.3f}; random mAP {scores['random']['map']:.3f})",
         f"  region AP  {r['ap']:.3f}  AP51 {r['ap51']:.3f}  (positive rate "
