@@ -8,6 +8,8 @@ region AP, each over random and over the best no-localizer baseline with its pai
 
     python benchmarks/bench_change_detection.py --seed 1            # tune here only
     python benchmarks/bench_change_detection.py --seed 2            # never looked at before
+    python benchmarks/bench_change_detection.py --seed 2 --variants twin-features --no-dsl \
+        --peers default                         # DUFOMap beside the default evidence (issue 18)
 """
 
 from __future__ import annotations
@@ -168,6 +170,8 @@ def run_pair(
                     for side in (("live", "twin") if wfm.evidence.needs_twin else ("live",))
                 }
             ev = gather_evidence(x, wfm.evidence, wfm.fusion)
+            if variant == "twin-features":  # the default evidence: the peers' reference
+                DEFAULT_MAPS[(map_s, live_s, name)] = ev.maps.numpy()
             fig = score_maps(
                 ev.maps.numpy(), truths, base, values=ev.values.numpy(),
                 windows=windows.numpy(), mode=mode, config=cfg,
@@ -187,6 +191,34 @@ def run_pair(
             out[name]["dsl"] = dsl_table(folder, name, loc, images, live.places[ids],
                                          twins.views, res, truths, base, cfg)  # fmt: skip
     return out
+
+
+#: (map, live, localizer) -> the default evidence's maps of the pair (filled by run_pair)
+DEFAULT_MAPS: dict[tuple[str, str, str], np.ndarray] = {}
+
+
+def dufomap_rows(
+    work: Path, stacks: Any, map_s: str, live_s: str, every: int, cfg: ProtocolConfig,
+    setting: str,
+) -> dict[str, Any]:  # fmt: skip
+    """The ray-casting peer on the pair's live images (diagnosis.score.peers), beside the
+    default evidence of each localizer when run_pair scored it."""
+    from diagnosis.change.dufomap import DUFOMAP_PRESETS
+    from diagnosis.score.peers import dufomap_pair, render_versus
+
+    ids = live_indices(stacks.stacks[live_s], LiveConfig(every=every))
+    folder = work / "pairs" / f"{map_s}_{live_s}"
+    truths = truths_for(stacks, map_s, live_s, ids, "exact", cache=folder, progress=False)
+    refs = {n: m for (a, b, n), m in DEFAULT_MAPS.items() if (a, b) == (map_s, live_s)}
+    det, fig = dufomap_pair(
+        stacks, map_s, live_s, ids, truths, folder / f"dufomap-{setting}",
+        config=DUFOMAP_PRESETS[setting], wfm=VARIANTS["twin-features"], references=refs,
+        protocol=cfg,
+    )  # fmt: skip
+    fig["point"] = point_scores(det.maps, ids, truths, stacks, map_s, live_s)
+    print(render_protocol(f"{map_s}->{live_s} dufomap {setting}", fig), flush=True)
+    print(render_versus(f"dufomap {setting}", fig), flush=True)
+    return fig
 
 
 def references(
@@ -261,19 +293,22 @@ def summary_table(results: dict[str, Any]) -> str:
     for pair, per in results.items():
         if "->" not in pair:
             continue
-        for loc in ("classifier", "retrieval"):
-            for variant, f in per.get(loc, {}).items():
-                if "cell" not in f:
-                    continue
-                c, r = f["cell"], f["region"]
-                pts = f.get("point")
-                found = f"{pts['changed_found']:.2f} / {pts['static_flagged']:.2f}" if pts else "-"
-                rows.append(
-                    f"| {pair} | {loc} | {variant} | {c['all']['map']:.3f} "
-                    f"| {format_interval(c['all']['x_random'])} | {format_interval(c['all']['x_baseline'])} "
-                    f"| {format_interval(r['x_random'])} | {format_interval(r['x_baseline'])} "
-                    f"| {format_interval(c['added']['x_baseline'])} | {format_interval(c['removed']['x_baseline'])} | {found} |"
-                )
+        entries = [
+            (loc, v, f) for loc in ("classifier", "retrieval") for v, f in per.get(loc, {}).items()
+        ]
+        entries += [("dufomap", v, f) for v, f in per.get("dufomap", {}).items()]  # the peer
+        for loc, variant, f in entries:
+            if "cell" not in f:
+                continue
+            c, r = f["cell"], f["region"]
+            pts = f.get("point")
+            found = f"{pts['changed_found']:.2f} / {pts['static_flagged']:.2f}" if pts else "-"
+            rows.append(
+                f"| {pair} | {loc} | {variant} | {c['all']['map']:.3f} "
+                f"| {format_interval(c['all']['x_random'])} | {format_interval(c['all']['x_baseline'])} "
+                f"| {format_interval(r['x_random'])} | {format_interval(r['x_baseline'])} "
+                f"| {format_interval(c['added']['x_baseline'])} | {format_interval(c['removed']['x_baseline'])} | {found} |"
+            )
     return "\n".join(rows)
 
 
@@ -288,6 +323,9 @@ def main() -> None:
                     help="evidence variants scored (default: all)")  # fmt: skip
     ap.add_argument("--no-dsl", action="store_true", help="skip the relevance-feedback table")
     ap.add_argument("--summary", type=Path, help="only print the table of this results.json")
+    ap.add_argument("--peers", nargs="*", default=[], metavar="SETTING",
+                    help="also DUFOMap at these diagnosis.change.dufomap.DUFOMAP_PRESETS "
+                    "settings (e.g. default), beside the default evidence")  # fmt: skip
     args = ap.parse_args()
     if args.summary:
         print(summary_table(read_json(args.summary)))
@@ -305,6 +343,10 @@ def main() -> None:
         results[f"{map_s}->{live_s}"] = run_pair(
             work, prep["stacks"], map_s, live_s, locs, args.every, cfg, variants, not args.no_dsl
         )
+        for setting in args.peers:
+            results[f"{map_s}->{live_s}"].setdefault("dufomap", {})[setting] = dufomap_rows(
+                work, prep["stacks"], map_s, live_s, args.every, cfg, setting
+            )
         write_json(work / "results.json", results)
     results["multimap"] = multimap_record(prep["stacks"], prep["classifier"], prep["demo"], False)
     print(f"multi-map vs truth: {results['multimap'].get('truth_scores')}")
