@@ -220,14 +220,75 @@ def summarise(rows: list[dict[str, object]]) -> tuple[list[str], dict[str, objec
             float(pose_error(np.asarray(a["transform"]), np.asarray(b["transform"]))[0])
             for a, b in zip(by["icp"], by["kiss-icp"])
         ]
+        t_icp = np.array([r["t_err_m"] for r in by["icp"]], dtype=float)
+        t_kiss = np.array([r["t_err_m"] for r in by["kiss-icp"]], dtype=float)
+        error_ratio = _interval(
+            lambda i, a=t_kiss, b=t_icp: float(np.median(a[i]) / np.median(b[i])), len(t_icp)
+        )
         entry["time_ratio_kiss_over_icp"] = ratio.to_dict()
+        entry["median_t_err_ratio_kiss_over_icp"] = error_ratio.to_dict()
         entry["median_icp_to_kiss_m"] = float(np.median(gap))
         lines.append(
-            f"{'':<10} {config:<7} time kiss-icp / icp: {_fmt(ratio, 2)}; the two end "
+            f"{'':<10} {config:<7} time kiss-icp / icp: {_fmt(ratio, 2)}; median translation "
+            f"error kiss-icp / icp: {_fmt(error_ratio, 2)}; the two end "
             f"{np.median(gap):.3f} m apart (median)"
         )
         summary[f"{group}/{config}"] = entry
     return lines, summary
+
+
+def truth_agreement(world: Path, every: int) -> list[str]:
+    """The registration truth (``mapdiag score --truth data``) made with each method against
+    the simulator's exact truth, map season -> each later season, every ``every``-th live
+    image: pooled cell precision / recall / F1 (toolkit.score.metrics.agreement), and the F1
+    difference kiss-icp - icp over the images both accept, with its paired interval."""
+    from diagnosis.score.scoring import truths_for
+    from toolkit.image.preprocess import preprocess
+    from toolkit.score.metrics import agreement
+    from toolkit.truth.groundtruth import GroundTruthConfig
+
+    stacks = preprocess(world, progress=False)
+    lines = ["registration truth vs exact truth (cells pooled over accepted images):"]
+    for live in SEASONS[1:]:
+        ids = np.arange(0, len(stacks.stacks[live]), every)
+        exact = truths_for(stacks, SEASONS[0], live, ids, "exact", progress=False)
+        counts = {}
+        for method in LOCAL_METHODS:
+            config = GroundTruthConfig(registration=replace(TRUTH_REGISTRATION, method=method))
+            t0 = time.perf_counter()
+            data = truths_for(stacks, SEASONS[0], live, ids, "data", config, progress=False)
+            seconds = (time.perf_counter() - t0) / len(ids)
+            a = agreement(data, exact)
+            lines.append(
+                f"  {SEASONS[0]} -> {live} {method:<8} images {a['images']:.0f} "
+                f"(rejected {a['images_rejected']:.0f}) precision {a['precision']:.3f} recall "
+                f"{a['recall']:.3f} F1 {a['f1']:.3f} (chance {a['chance_f1']:.3f}) "
+                f"{seconds:.2f} s/image"
+            )
+            counts[method] = np.array(
+                [
+                    (
+                        (d.changed & e.changed).sum(),
+                        (d.changed != e.changed).sum(),
+                        d.accepted,
+                    )
+                    for d, e in zip(data, exact)
+                ],
+                dtype=float,
+            )
+        both = (counts["icp"][:, 2] > 0) & (counts["kiss-icp"][:, 2] > 0)
+        icp, kiss = counts["icp"][both], counts["kiss-icp"][both]
+
+        def f1_gap(i: np.ndarray, a: np.ndarray = kiss, b: np.ndarray = icp) -> float:
+            def f1(c: np.ndarray) -> float:
+                tp, wrong = c[i, 0].sum(), c[i, 1].sum()
+                return float(2 * tp / (2 * tp + wrong)) if tp + wrong else float("nan")
+
+            return f1(a) - f1(b)
+
+        gap = _interval(f1_gap, int(both.sum()))
+        lines.append(f"  {'':<10} F1 kiss-icp - icp on {both.sum()} images: {_fmt(gap)}")
+    return lines
 
 
 def main() -> None:
@@ -237,7 +298,17 @@ def main() -> None:
     parser.add_argument("--per-season", type=int, default=8, help="synthetic pairs per season")
     parser.add_argument("--skip-real", action="store_true", help="only the synthetic pairs")
     parser.add_argument("--json", type=Path, help="write every trial and the summary here")
+    parser.add_argument(
+        "--truth-every", type=int, default=0,
+        help="also compare the registration truths of both methods with the exact truth on the "
+        "world, every k-th live image (0: no; needs --world, preprocessed there)",
+    )  # fmt: skip
     args = parser.parse_args()
+    if args.truth_every:
+        if args.world is None:
+            parser.error("--truth-every needs --world (a simulated world it may preprocess)")
+        print("\n".join(truth_agreement(args.world, args.truth_every)))
+        return
 
     notes: list[str] = []
     pairs: list[Pair] = []
