@@ -59,7 +59,7 @@ class ChangeNetConfig:
         "own", "own (a small CNN on the BEV image) or head (on the localizer's feature maps)"
     )
     level: int = param(0, "head: the localizer's feature map it reads", ">= 0")
-    channels: int = param(24, "hidden channels", ">= 1")
+    channels: int = param(16, "hidden channels (own: doubled after the first layer)", ">= 1")
     dim: int = param(16, "feature channels compared per cell", ">= 1")
     pairs: Literal["cross", "self"] = param(
         "cross", "partner of an anchor: another traversal's image (cross) or itself (self)"
@@ -67,7 +67,9 @@ class ChangeNetConfig:
     push: bool = param(True, "push pasted and cut objects' cells apart")
     nuisance: bool = param(True, "seasonal nuisance on either side of a pair")
     margin: float = param(1.0, "push margin of the squared unit distance (in [0, 4])", "> 0")
-    tolerance_m: float = param(1.2, "shift a feature is matched within [m]", ">= 0")
+    tolerance_m: float = param(
+        0.0, "shift a feature is matched within in training [m] (0: the same cell; faster)", ">= 0"
+    )
     max_pair_m: float = param(3.0, "farthest partner from an anchor [m]", "> 0")
     steps: int = param(240, "optimiser steps", ">= 1")
     batch: int = param(16, "pairs per step", ">= 1")
@@ -94,9 +96,9 @@ class ChangeNet(nn.Module):
         self.config = config
         self.in_channels = in_channels
         c, d = config.channels, config.dim
-        if config.backbone == "own":
-            layers = [*_block(in_channels, c), *_block(c, 2 * c, stride=2),
-                      *_block(2 * c, 2 * c), *_block(2 * c, 2 * c, padding=2, dilation=2)]  # fmt: skip
+        if config.backbone == "own":  # stride 2 first: 1.2 m cells at the cpu preset
+            layers = [*_block(in_channels, c, stride=2), *_block(c, 2 * c),
+                      *_block(2 * c, 2 * c, padding=2, dilation=2)]  # fmt: skip
             self.body = nn.Sequential(*layers, nn.Conv2d(2 * c, d, 1))
         else:
             self.body = nn.Sequential(
@@ -188,8 +190,8 @@ def change_loss(
     d = feature_distance(fa, fb, tolerance)
     pull = d[keep].mean() if keep.any() else d.sum() * 0
     push = F.relu(margin - d[ch]).mean() if ch.any() else d.sum() * 0
-    stats = {"pull": float(pull), "push": float(push),
-             "gap": float(d[ch].mean() - d[keep].mean()) if ch.any() and keep.any() else 0.0}  # fmt: skip
+    stats = {"pull": float(pull.detach()), "push": float(push.detach()),
+             "gap": float((d[ch].mean() - d[keep].mean()).detach()) if ch.any() and keep.any() else 0.0}  # fmt: skip
     return pull + push, stats
 
 

@@ -1,0 +1,66 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from diagnosis.change.fusion import FusionConfig
+from diagnosis.evidence.bev_paste import paste_object
+from diagnosis.evidence.learned import change_net
+from diagnosis.evidence.registry import EvidenceConfig, EvidenceInputs, gather_evidence
+from toolkit.core.errors import ConfigError
+from toolkit.image.preprocess import open_stacks
+
+
+def _inputs(images: torch.Tensor, twins: torch.Tensor) -> EvidenceInputs:
+    b, _, h, w = images.shape
+    windows = torch.tensor([[0, 0, h, w], [0, 0, h // 2, w // 2]]).expand(b, 2, 4).clone()
+    return EvidenceInputs(object(), images, torch.zeros(b), windows, "keep", twins, 0.6)  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="module")
+def map_images(tiny_stacks: Path) -> torch.Tensor:
+    stacks = open_stacks(tiny_stacks)
+    stack = stacks.stacks[stacks.map_session]
+    return torch.from_numpy(stack.float_images(np.arange(0, 40, 10)))
+
+
+def test_same_views_show_no_change(tiny_change_net: Path, map_images: torch.Tensor) -> None:
+    cfg = EvidenceConfig(kind="learned", model=str(tiny_change_net), twins=2)
+    twins = map_images[:, None].expand(-1, 2, -1, -1, -1).clone()
+    ev = gather_evidence(_inputs(map_images, twins), cfg, FusionConfig())
+    assert ev.maps.shape == (len(map_images), *map_images.shape[-2:])
+    assert ev.values.shape == (len(map_images), 2) and ev.queries is None
+    assert torch.allclose(ev.maps, torch.zeros_like(ev.maps), atol=1e-5)
+
+
+def test_a_pasted_object_stands_out(tiny_change_net: Path, map_images: torch.Tensor) -> None:
+    # A 3 x 3 block of points pasted 10 px ahead of the sensor into the live image only: the
+    # learned map is higher on it than on the image's unchanged occupied pixels on average.
+    twins = map_images[:, None].clone()
+    live = map_images.clone()
+    h, w = live.shape[-2:]
+    r0, c0 = h // 2 - 12, w // 2 - 1
+    masks = []
+    for k in range(len(live)):
+        img, mask, _ = paste_object(live[k].numpy(), np.full((1, 3, 3), 0.6, np.float32), (r0, c0))
+        live[k] = torch.from_numpy(img)
+        masks.append(mask)
+    cfg = EvidenceConfig(kind="learned", model=str(tiny_change_net), twins=1)
+    maps = gather_evidence(_inputs(live, twins), cfg, FusionConfig()).maps
+    on = torch.from_numpy(np.stack(masks))
+    static = (twins[:, 0].amax(1) > 0) & (live.amax(1) > 0) & ~on
+    assert maps[on].mean() > maps[static].mean()
+
+
+def test_missing_model_is_a_clear_error(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="needs the change network"):
+        change_net("")
+    with pytest.raises(ConfigError, match="no change network weights file"):
+        change_net(tmp_path / "nothing.safetensors")
+
+
+def test_learned_compares_with_the_map() -> None:
+    assert EvidenceConfig(kind="learned").needs_twin
