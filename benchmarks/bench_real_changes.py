@@ -1,0 +1,233 @@
+"""Change detection on real scans with pasted change truth (issue 18).
+
+On the real posed scans in ``shared/data`` (KITTI 09 consecutive frames with their poses;
+BALM's consecutive frames and its revisit pair), each trial pastes real objects with
+``paste_changes`` (its seed = the trial: objects, places, headings), preprocesses the pasted
+sessions (``cpu`` preset), and scores against the pasted exact truth:
+
+- ``default (sim)``: the default evidence (the localizer's features of the live image against
+  its map twins) through a small classifier trained on the *synthetic* world (sim-to-real:
+  trained here on the tiny world, seed 0, unless ``--classifier``);
+- ``untrained``: the same evidence through an untrained network of the same architecture;
+- ``twin pixels``: the map twins compared as raw pixels (no network);
+- ``dufomap``: the ray-casting peer (both sessions' scans integrated with their poses);
+
+each beside random and the best no-localizer baseline (occupancy, sparsity, range, nearness
+of the live image), with paired-bootstrap 95% intervals over the live images of all trials,
+and the default over DUFOMap. Work (the sim classifier, pasted folders) is kept in ``--work``.
+
+    python benchmarks/bench_real_changes.py                 # trials 0-3 (seen in development)
+    python benchmarks/bench_real_changes.py --trials 4 5 6 7  # held out
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from diagnosis.change.dufomap import dufomap_changes
+from diagnosis.change.fusion import region_means
+from diagnosis.change.wfm import WFMConfig, wfm_windows
+from diagnosis.demo import keyed
+from diagnosis.evidence.baselines import baseline_maps
+from diagnosis.evidence.registry import EvidenceInputs, gather_evidence
+from diagnosis.evidence.twin import stack_twins, twin_difference
+from diagnosis.localizer.classifier import ClassifierConfig, ClassifierLocalizer, build_model
+from diagnosis.localizer.maps import load_localizer
+from diagnosis.localizer.train_classifier import train_classifier
+from diagnosis.score.protocol import ProtocolConfig, baselines_for, render_protocol, score_maps
+from diagnosis.score.scoring import truths_for
+from toolkit.core.config import replace
+from toolkit.core.io import write_json
+from toolkit.datasets import open_session
+from toolkit.image.places import PlaceConfig
+from toolkit.image.preprocess import PreprocessConfig, preprocess
+from toolkit.learn.training import TrainConfig
+from toolkit.score.bootstrap import format_interval, ratio_of_means
+from toolkit.score.metrics import cell_level
+from toolkit.sim import simulate
+from toolkit.truth.paste import PasteConfig, paste_changes
+
+log = logging.getLogger("bench_real_changes")
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+BALM = "balm_realworld_subset"
+
+#: set -> (root under DATA, format, session, map scan indices, live scan indices).
+#: BALM's session lists its files in name order: full0, full16, full32, full40 (3) ... full51
+#: (14), full64, full80, full96, full112 (18), full113, full114, full128, full144, full160,
+#: full174 (24), full175, full176 (26).
+SETS: dict[str, tuple[str, str, str, list[int], list[int]]] = {
+    "kitti09 consecutive": (".", "kitti", "kitti09_seq09_f3_f10-14", [1, 3, 5], [0, 2, 4]),
+    "balm consecutive": (BALM, "pcd", "scans", list(range(3, 15, 2)), list(range(4, 15, 2))),
+    "balm revisit": (BALM, "pcd", "scans", [18, 19, 20], [24, 25, 26]),
+}
+METHODS = ("default (sim)", "untrained", "twin pixels", "dufomap")
+TWINS = 3  # map views compared (the map halves hold 3-6 scans)
+
+
+def sim_classifier(work: Path, epochs: int) -> Path:
+    """A small classifier trained on the tiny synthetic world, seed 0 (cached in ``work``)."""
+    data = work / "sim-world"
+    simulate(data, "tiny", 0, progress=False)
+    stacks = preprocess(data, progress=False)
+    base = ClassifierConfig()
+    cfg = replace(base, train=TrainConfig(epochs=epochs, seed=0, device="cpu"))
+    run = train_classifier(stacks, keyed(work / "runs", "classifier", cfg), cfg, resume=True)
+    return run.best_path
+
+
+def run_trial(
+    name: str, trial: int, work: Path, sim: ClassifierLocalizer, untrained: ClassifierLocalizer
+) -> dict[str, Any]:
+    """Paste, preprocess, truth, every method's maps for one trial of one set."""
+    folder, fmt, session, m_idx, l_idx = SETS[name]
+    here = work / name.replace(" ", "-") / f"trial{trial}"
+    pasted = here / "pasted"
+    paste_changes(
+        DATA / folder, pasted, format=fmt, session=session, map_scans=m_idx, live_scans=l_idx,
+        config=PasteConfig(seed=trial),
+    )  # fmt: skip
+    config = PreprocessConfig(map_session="map", places=PlaceConfig(min_images=1))
+    stacks = preprocess(pasted, here / "stacks", config, progress=False)
+    live, mstack = stacks.stacks["live"], stacks.stacks["map"]
+    ids = np.arange(len(live.scan_index))
+    truths = truths_for(stacks, "map", "live", ids, "exact", cache=here, progress=False)
+    images = torch.from_numpy(live.float_images(ids))
+    twins = stack_twins(images, live.poses[ids], mstack, min(TWINS, len(mstack.scan_index)))
+    assert live.bev is not None
+    wfm = WFMConfig()
+    windows = wfm_windows(wfm, ids, *images.shape[-2:])
+    maps: dict[str, np.ndarray] = {}
+    values: dict[str, np.ndarray] = {}
+    seconds: dict[str, float] = {}
+    for method, loc in (("default (sim)", sim), ("untrained", untrained)):
+        t0 = time.perf_counter()
+        x = EvidenceInputs(
+            loc, images, torch.zeros(len(ids), dtype=torch.long), windows, "keep", twins.views,
+            live.bev.resolution_m,
+        )  # fmt: skip
+        ev = gather_evidence(x, replace(wfm.evidence, twins=twins.views.shape[1]), wfm.fusion)
+        maps[method], values[method] = ev.maps.numpy(), ev.values.numpy()
+        seconds[method] = (time.perf_counter() - t0) / len(ids)
+    raw = torch.stack(
+        [twin_difference(images, twins.views[:, j]) for j in range(twins.views.shape[1])]
+    ).amin(0)
+    maps["twin pixels"] = raw.numpy()
+    values["twin pixels"] = region_means(raw, windows, "keep").numpy()
+    t0 = time.perf_counter()
+    duf = dufomap_changes(
+        open_session(fmt, pasted, "map"), open_session(fmt, pasted, "live"),
+        live.scan_index[ids], live.bev,
+    )  # fmt: skip
+    maps["dufomap"] = duf.maps
+    seconds["dufomap"] = (time.perf_counter() - t0) / len(ids)
+    return {
+        "truths": truths,
+        "maps": maps,
+        "values": values,
+        "windows": windows.numpy(),
+        "baselines": baseline_maps(images),
+        "seconds": seconds,
+        "changed_cells": [int(t.changed.sum()) for t in truths],
+    }
+
+
+def score_set(trials: list[dict[str, Any]], cfg: ProtocolConfig) -> dict[str, Any]:
+    """Pool the trials' live images and score every method by the protocol."""
+    truths = [t for r in trials for t in r["truths"]]
+    base = baselines_for(
+        {k: np.concatenate([r["baselines"][k] for r in trials]) for k in trials[0]["baselines"]},
+        truths,
+    )
+    windows = np.concatenate([r["windows"] for r in trials])
+    out: dict[str, Any] = {"images": len(truths), "trials": len(trials)}
+    aps: dict[str, np.ndarray] = {}
+    for method in METHODS:
+        maps = np.concatenate([r["maps"][method] for r in trials])
+        vals = [r["values"].get(method) for r in trials]
+        kw = {"values": np.concatenate(vals), "windows": windows} if vals[0] is not None else {}
+        fig = score_maps(maps, truths, base, config=cfg, **kw)
+        fig["seconds_per_image"] = float(
+            np.mean([r["seconds"].get(method, np.nan) for r in trials])
+        )
+        out[method] = fig
+        aps[method] = cell_level(maps, truths, cells="occupied").ap
+        print(render_protocol(f"  {method}", fig), flush=True)
+    out["default_over_dufomap"] = ratio_of_means(
+        aps["default (sim)"], aps["dufomap"], resamples=cfg.resamples, seed=cfg.seed
+    ).to_dict()
+    return out
+
+
+def table(results: dict[str, Any]) -> str:
+    rows = [
+        "| scans | method | images | cell mAP | x random | x best baseline | added x baseline "
+        "| removed x baseline | region x baseline | s / image |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, per in results["sets"].items():
+        for method in METHODS:
+            f = per[method]
+            c = f["cell"]
+            reg = f.get("region", {})
+            region = format_interval(reg["x_baseline"]) if "x_baseline" in reg else "-"
+            rows.append(
+                f"| {name} | {method} | {per['images']} | {c['all']['map']:.3f} "
+                f"| {format_interval(c['all']['x_random'])} | {format_interval(c['all']['x_baseline'])} "
+                f"| {format_interval(c['added']['x_baseline'])} | {format_interval(c['removed']['x_baseline'])} "
+                f"| {region} | {f['seconds_per_image']:.2f} |"
+            )
+        rows.append(
+            f"| {name} | default / dufomap | | | {format_interval(per['default_over_dufomap'])} "
+            f"| best baseline: {per['default (sim)']['cell']['all']['baseline']} "
+            f"(mAP {per['default (sim)']['cell']['all']['baseline_map']:.3f}) | | | | |"
+        )
+    return "\n".join(rows)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--trials", type=int, nargs="+", default=[0, 1, 2, 3], help="paste seeds")
+    ap.add_argument("--sets", nargs="+", choices=sorted(SETS), default=list(SETS))
+    ap.add_argument("--work", type=Path, default=Path("runs/bench-real-changes"))
+    ap.add_argument("--classifier", type=Path, help="a classifier checkpoint trained on the sim")
+    ap.add_argument("--epochs", type=int, default=4, help="sim classifier epochs (tiny world)")
+    ap.add_argument("--resamples", type=int, default=1000)
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(message)s")
+    if not DATA.is_dir():
+        print(f"skipped: the real scans are not at {DATA} (shared/data beside the checkout)")
+        return
+    missing = [n for n in args.sets if not (DATA / SETS[n][0]).is_dir()]
+    if missing:
+        print(f"skipped: {missing}: their scans are not under {DATA}")
+        return
+    torch.set_num_threads(2)
+    ckpt = args.classifier or sim_classifier(args.work, args.epochs)
+    sim, _ = load_localizer("classifier", ckpt, device="cpu")
+    assert isinstance(sim, ClassifierLocalizer)
+    torch.manual_seed(0)
+    net = build_model(ClassifierConfig(), 1, len(sim.places))
+    untrained = ClassifierLocalizer(net, sim.place_table, (1, 128, 128))
+    cfg = ProtocolConfig(resamples=args.resamples)
+    results: dict[str, Any] = {"trials": args.trials, "classifier": str(ckpt), "sets": {}}
+    for name in args.sets:
+        t0 = time.perf_counter()
+        trials = [run_trial(name, t, args.work, sim, untrained) for t in args.trials]
+        print(f"{name}: {len(args.trials)} trials, {time.perf_counter() - t0:.0f} s; changed cells per image "
+              f"{np.mean([c for r in trials for c in r['changed_cells']]):.0f}", flush=True)  # fmt: skip
+        results["sets"][name] = score_set(trials, cfg)
+        write_json(args.work / "results.json", results)
+    print(table(results))
+    print(f"-> {args.work / 'results.json'}")
+
+
+if __name__ == "__main__":
+    main()
