@@ -30,12 +30,10 @@ The stack is synthetic (``tests.synthetic``): speed does not depend on what the 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -108,101 +106,6 @@ def training(stack, steps: int, batch: int) -> dict[str, float]:  # type: ignore
     return {key: float(np.median(v)) for key, v in times.items()}
 
 
-def season_table(
-    stacks_dir: str | Path,
-    checkpoint: str | Path,
-    *,
-    yaws_deg: list[float],
-    every: int = 4,
-    baselines: bool = True,
-    json_path: str | None = None,
-    radius_m: float = 5.0,
-    index_dir: str | Path | None = None,
-    baseline_cache: dict[str, Any] | None = None,
-) -> dict[str, Any]:
-    """``table[yaw][query set][method]`` = hits (bool list over counted queries) and recall
-    interval (%), for the descriptor, raw BEV and Scan Context (the demo's protocol:
-    database = the map season's training images, every ``every``-th query; the held-out
-    traversal excludes nothing of another traversal). ``baseline_cache`` (a dict) keeps the
-    baselines' hits between calls on the same stacks."""
-    from diagnosis.localizer.localization import query_sets
-    from diagnosis.localizer.maps import index_for_session
-    from retrieval.baselines import ScanContextDatabase, build_raw_bev_index, rank_all
-    from retrieval.evaluate import default_exclusion
-    from retrieval.localizer import RetrievalLocalizer
-    from retrieval.season_recall import (
-        recall_interval,
-        top1_hits,
-        yawed_image_ranker,
-        yawed_scan_context_ranker,
-    )
-    from toolkit.core.config import from_dict
-    from toolkit.datasets import open_session
-    from toolkit.image.preprocess import open_stacks
-    from toolkit.learn.splits import SplitConfig
-
-    stacks = open_stacks(stacks_dir)
-    ms = stacks.map_session
-    index_dir = Path(index_dir or Path(checkpoint).parent / "index" / ms)
-    index_for_session(stacks, checkpoint, ms, index_dir, device="cpu", progress=False)
-    loc = RetrievalLocalizer.from_files(checkpoint, index_dir, stacks.out / "places.csv", "cpu")
-    db, map_stack = loc.index, stacks.stacks[ms]
-    db_items = np.asarray(db.image_index)
-    split = from_dict(SplitConfig, db.header.get("split", {}))
-    data, fmt = stacks.source
-    cache = baseline_cache if baseline_cache is not None else {}
-    raw = sc = None
-    if baselines:
-        raw = build_raw_bev_index(map_stack, db_items)
-        from diagnosis.localizer.localization import _raw_neighbours
-
-        raw_nb = _raw_neighbours(raw)
-        if not all(f"{y}/{q.name}" in cache for y in yaws_deg for q in query_sets(stacks, split)):
-            sc = ScanContextDatabase.from_stack(open_session(fmt, data, ms), map_stack, db_items)
-    table: dict[str, Any] = {}
-    for yaw in yaws_deg:
-        rad = float(np.deg2rad(yaw))
-        for qs in query_sets(stacks, split, every):
-            ex = default_exclusion(
-                qs.stack.session, qs.stack.traversals[qs.indices], list(db.item_sessions),
-                db.traversals,
-            )  # fmt: skip
-            rankers = {"descriptor": yawed_image_ranker(loc.neighbours, qs.stack, 30, rad)}
-            key = f"{yaw}/{qs.name}"
-            if baselines and key not in cache:
-                session = open_session(fmt, data, qs.stack.session)
-                rankers["raw BEV"] = yawed_image_ranker(raw_nb, qs.stack, 30, rad)
-                rankers["Scan Context"] = yawed_scan_context_ranker(sc, session, qs.stack, 30, rad)
-            row: dict[str, Any] = {}
-            for name, ranker in rankers.items():
-                hit, counted = top1_hits(
-                    qs.stack.xy[qs.indices], rank_all(ranker, qs.indices), db.xy, radius_m, ex
-                )
-                row[name] = hit[counted].tolist()
-            if baselines:
-                cache.setdefault(key, {k: v for k, v in row.items() if k != "descriptor"})
-                row.update(cache[key])
-            table.setdefault(f"{yaw:g}", {})[qs.name] = {
-                name: {"hits": hits, "recall": recall_interval(np.array(hits)).to_dict()}
-                for name, hits in row.items()
-            }
-    if json_path:
-        Path(json_path).write_text(json.dumps(table))
-    return table
-
-
-def print_table(table: dict[str, Any]) -> None:
-    """One line per yaw and query set: recall@1 (%) [95% interval] of each method."""
-    for yaw, sets in table.items():
-        for name, methods in sets.items():
-            cells = "  ".join(
-                f"{m} {r['recall']['value']:.1f} [{r['recall']['low']:.1f}, "
-                f"{r['recall']['high']:.1f}] (n={len(r['hits'])})"
-                for m, r in methods.items()
-            )
-            print(f"yaw {yaw:>4} deg  {name:<22} {cells}")
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=12, help="timed training steps of each")
@@ -217,6 +120,8 @@ def main() -> int:
     parser.add_argument("--json", help="also write the hits and intervals here")
     args = parser.parse_args()
     if args.stacks:
+        from diagnosis.localizer.season_table import print_table, season_table
+
         table = season_table(
             args.stacks,
             args.checkpoint,

@@ -1,0 +1,50 @@
+"""The season table on the tiny world: every query set and method, intervals, the yaw sweep."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from diagnosis.localizer.season_table import print_table, season_table
+
+
+@pytest.fixture(scope="module")
+def tiny_descriptor(tiny_stacks: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from retrieval.train import descriptor_config, train_descriptor
+
+    config = descriptor_config(
+        "recipe",
+        train={"epochs": 1, "batch_size": 16, "device": "cpu", "threads": 1},
+        model={"width": 8, "dim": 32, "disc_width": 8},
+        mining={"hard_negatives": 3},
+    )
+    run = tmp_path_factory.mktemp("tiny-descriptor")
+    return train_descriptor(tiny_stacks, run, config, progress=False).best_path
+
+
+def test_every_set_and_method_with_intervals_and_yaws(
+    tiny_stacks: Path, tiny_descriptor: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cache: dict[str, object] = {}
+    table = season_table(
+        tiny_stacks, tiny_descriptor, yaws_deg=[0.0, 180.0], every=6,
+        baseline_cache=cache, index_dir=tmp_path / "index", json_path=str(tmp_path / "t.json"),
+    )  # fmt: skip
+    assert set(table) == {"0", "180"}
+    sets = table["0"]
+    assert len(sets) == 4 and next(iter(sets)).endswith("held-out")
+    for methods in sets.values():
+        assert set(methods) == {"descriptor", "raw BEV", "Scan Context"}
+        for m in methods.values():
+            r = m["recall"]
+            assert r["low"] <= r["value"] <= r["high"]
+            assert r["value"] == pytest.approx(100 * np.mean(m["hits"]))
+    # Scan Context searches every column shift: a query turned by 180 deg (30 of 60 sectors
+    # exactly) answers as it did unturned
+    for name in sets:
+        assert table["180"][name]["Scan Context"]["hits"] == sets[name]["Scan Context"]["hits"]
+    assert len(cache) == 8 and (tmp_path / "t.json").exists()
+    print_table(table)
+    assert "Scan Context" in capsys.readouterr().out
