@@ -156,7 +156,8 @@ def _draw(
         nearest = other[int(np.argmin(np.hypot(*(other_xy - xy).T)))]
         if z is None or _free_spot(nearest, xy, obj.radius_m, config) is None:
             continue
-        local = transform_points(invert(scan.pose), place(obj, *xy, z, yaw)[:, :3])
+        spot = place(obj, float(xy[0]), float(xy[1]), z, yaw)
+        local = transform_points(invert(scan.pose), spot[:, :3].astype(np.float64))
         assert scan.pattern is not None
         shown = render_object(scan.points, local, scan.pattern, config.splat_m, config.margin_m)
         if len(shown.points) < config.min_returns:  # hidden behind what the scan sees
