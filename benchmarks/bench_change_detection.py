@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import time
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +30,7 @@ from diagnosis.change.wfm import WFMConfig, wfm_windows
 from diagnosis.demo import DemoConfig, keyed, multimap_record
 from diagnosis.evidence.baselines import baseline_maps
 from diagnosis.evidence.engine import QueryResults
+from diagnosis.evidence.learn_change import ChangeNetConfig, train_change_net
 from diagnosis.evidence.registry import EvidenceConfig, EvidenceInputs, ask, gather_evidence
 from diagnosis.evidence.twin import stack_twins, twin_difference
 from diagnosis.localizer.classifier import ClassifierConfig, ClassifierLocalizer, build_model
@@ -37,12 +39,13 @@ from diagnosis.localizer.train_classifier import train_classifier
 from diagnosis.score.protocol import ProtocolConfig, baselines_for, render_protocol, score_maps
 from diagnosis.score.scoring import point_scores, truths_for
 from retrieval.train import descriptor_config, train_descriptor
-from toolkit.core.config import replace, to_dict
+from toolkit.core.config import from_dict, replace, to_dict
 from toolkit.core.io import read_json, write_json
 from toolkit.image.masks import check_mode, roi_layout
 from toolkit.image.preprocess import preprocess
 from toolkit.learn.training import TrainConfig
-from toolkit.score.bootstrap import format_interval
+from toolkit.score.bootstrap import format_interval, ratio_of_means
+from toolkit.score.metrics import cell_level
 from toolkit.sim import simulate
 
 log = logging.getLogger("bench_change_detection")
@@ -141,6 +144,7 @@ def run_pair(
     cfg: ProtocolConfig,
     variants: dict[str, WFMConfig],
     dsl: bool = True,
+    learned: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     live, mstack = stacks.stacks[live_s], stacks.stacks[map_s]
     ids = live_indices(live, LiveConfig(every=every))
@@ -186,7 +190,16 @@ def run_pair(
                     f"  points: changed found {p['changed_found']:.3f}, static flagged "
                     f"{p['static_flagged']:.3f} (flagging {p['flagged_fraction']:.3f})"
                 )
-        out[name]["references"] = references(loc, x, truths, base, windows, cfg)
+        refs: dict[str, np.ndarray] = {}
+        out[name]["references"] = references(loc, x, truths, base, windows, cfg, refs)
+        if learned:
+            windows = wfm_windows(WFMConfig(), ids, h, w)
+            x = EvidenceInputs(
+                loc, images, torch.as_tensor(live.places[ids]), windows, "keep", twins.views, res
+            )
+            refs["default"] = DEFAULT_MAPS.get((map_s, live_s, name), np.zeros(0))
+            out[name].update(learned_rows(work, map_s, name, mstack, x, truths, base, cfg,
+                                          learned, refs))  # fmt: skip
         if dsl:
             out[name]["dsl"] = dsl_table(folder, name, loc, images, live.places[ids],
                                          twins.views, res, truths, base, cfg)  # fmt: skip
@@ -223,7 +236,7 @@ def dufomap_rows(
 
 def references(
     loc: Any, x: EvidenceInputs, truths: list, base: Any, windows: torch.Tensor,
-    cfg: ProtocolConfig,
+    cfg: ProtocolConfig, keep: dict[str, np.ndarray] | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """What the localizer's training adds: the twins compared as raw pixels (no localizer), and
     through an untrained network of the classifier's architecture (random weights, seed 0),
@@ -247,6 +260,53 @@ def references(
             maps.numpy(), truths, base, values=values.numpy(), windows=windows.numpy(), config=cfg
         )
         print(render_protocol(f"  reference: {name}", out[name]), flush=True)
+        if keep is not None:
+            keep[name] = maps.numpy()
+    return out
+
+
+#: learned evidence (issue 19): variant -> the change network's settings (ablations: no
+#: cross-traversal pull, no pasted-change push, no seasonal nuisance, a head on the
+#: localizer's features); one network per map season (and per localizer for a head)
+LEARNED: dict[str, dict[str, Any]] = {
+    "learned": {},
+    "learned-self-pairs": {"pairs": "self"},
+    "learned-no-push": {"push": False},
+    "learned-no-nuisance": {"nuisance": False},
+    "learned-head": {"backbone": "head"},
+}
+
+
+def learned_rows(
+    work: Path, map_s: str, name: str, mstack: Any, x: EvidenceInputs, truths: list,
+    base: Any, cfg: ProtocolConfig, variants: tuple[str, ...], refs: dict[str, np.ndarray],
+) -> dict[str, Any]:  # fmt: skip
+    """Each learned variant trained on the map season (cached in ``work/nets``), scored by
+    the protocol, with its cell mAP over the references' (untrained network, default
+    evidence) as a ratio with its paired interval."""
+    out: dict[str, Any] = {}
+    for variant in variants:
+        net = from_dict(ChangeNetConfig, LEARNED[variant])
+        head = net.backbone == "head"
+        folder = work / "nets" / variant / map_s / (name if head else "any")
+        start = time.perf_counter()
+        model = train_change_net(mstack, net, folder, localizer=x.localizer if head else None)
+        took = time.perf_counter() - start
+        ev = gather_evidence(x, EvidenceConfig(kind="learned", model=str(model)), FusionConfig())
+        maps = ev.maps.numpy()
+        fig = score_maps(maps, truths, base, values=ev.values.numpy(),
+                         windows=x.windows.numpy(), config=cfg)  # fmt: skip
+        mine = cell_level(maps, truths, cells="occupied").ap
+        fig["versus"] = {
+            ref: ratio_of_means(mine, cell_level(m, truths, cells="occupied").ap,
+                                resamples=cfg.resamples, seed=cfg.seed).to_dict()
+            for ref, m in refs.items() if len(m)
+        }  # fmt: skip
+        fig["train_s"] = took
+        out[variant] = fig
+        vs = ", ".join(f"x {r} {format_interval(v)}" for r, v in fig["versus"].items())
+        print(render_protocol(f"  {name} {variant} ({took:.0f} s)", fig) + f"\n  {vs}",
+              flush=True)  # fmt: skip
     return out
 
 
@@ -323,6 +383,8 @@ def main() -> None:
                     help="evidence variants scored (default: all)")  # fmt: skip
     ap.add_argument("--no-dsl", action="store_true", help="skip the relevance-feedback table")
     ap.add_argument("--summary", type=Path, help="only print the table of this results.json")
+    ap.add_argument("--learned", nargs="*", default=[], choices=sorted(LEARNED),
+                    help="also the learned evidence variants (issue 19), trained per map season")  # fmt: skip
     ap.add_argument("--peers", nargs="*", default=[], metavar="SETTING",
                     help="also DUFOMap at these diagnosis.change.dufomap.DUFOMAP_PRESETS "
                     "settings (e.g. default), beside the default evidence")  # fmt: skip
@@ -337,12 +399,14 @@ def main() -> None:
     results: dict[str, Any] = {
         "seed": args.seed,
         "variants": {k: to_dict(VARIANTS[k]) for k in args.variants},
+        "learned": {k: to_dict(from_dict(ChangeNetConfig, LEARNED[k])) for k in args.learned},
     }
     variants = {k: VARIANTS[k] for k in VARIANTS if k in args.variants}
     for (map_s, live_s), locs in prep["localizers"].items():
         results[f"{map_s}->{live_s}"] = run_pair(
-            work, prep["stacks"], map_s, live_s, locs, args.every, cfg, variants, not args.no_dsl
-        )
+            work, prep["stacks"], map_s, live_s, locs, args.every, cfg, variants,
+            not args.no_dsl, tuple(args.learned),
+        )  # fmt: skip
         for setting in args.peers:
             results[f"{map_s}->{live_s}"].setdefault("dufomap", {})[setting] = dufomap_rows(
                 work, prep["stacks"], map_s, live_s, args.every, cfg, setting
