@@ -77,12 +77,16 @@ class DufomapConfig:
             )
 
 
-#: The setting chosen on the tuning seed (module docstring of benchmarks/bench_change_detection.py)
-#: and a cheaper one for the demo's time budget.
+#: Named settings. ``default``: chosen on the tuning seed (seed 0, WI->SP, 92 live images: cell
+#: mAP 0.540 against 0.527 with one map view and 0.530 for ``demo``; spread 1 beat 0 by 0.05-0.08
+#: and tied 2). ``demo``: a third of the scans and coarser voxels for the demo's time budget.
+#: ``paper``: DUFOMap's published v, d_s, d_p with every scan integrated.
 DUFOMAP_PRESETS: dict[str, DufomapConfig] = {
     "default": DufomapConfig(),
+    "demo": DufomapConfig(
+        resolution_m=0.3, inflate_hits_m=0.6, map_every=12, live_every=12, map_views=1
+    ),
     "paper": DufomapConfig(resolution_m=0.1, inflate_hits_m=0.2, map_every=1, live_every=1),
-    "demo": DufomapConfig(map_every=8, live_every=8),
 }
 
 
@@ -120,7 +124,8 @@ class DufomapChanges:
             points / map-view points (0 where none).
         maps: float32 ``[B, G, G]`` the change map scored (higher = change).
         live_labels: per image, bool ``[N_b]``: the live scan's points flagged (added).
-        map_labels: map scan index -> bool ``[N]``: its points flagged (removed).
+        map_labels: map scan index -> bool ``[N]``: its points flagged (removed); only points
+            near the height band are asked (:func:`near_band`), the others are False.
         map_views: int64 ``[B, K]`` the map scans read as each image's removed side.
         seconds: wall time of ``integrate``, ``segment`` and ``rasterise`` [s].
         integrated: scans integrated per session (``map``, ``live``).
@@ -283,11 +288,13 @@ def dufomap_changes(
     t0 = time.perf_counter()
     views = np.stack([nearest_views(map_poses, live_poses[q], config.map_views) for q in queries])
     map_labels: dict[int, np.ndarray] = {}
-    map_world: dict[int, np.ndarray] = {}
+    map_world: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # near-band points, their flags
     for i in np.unique(views):
         scan = map_scans[int(i)]
-        map_labels[int(i)] = _segment(engine, scan, config)
-        map_world[int(i)] = to_world(scan)
+        world = to_world(scan)
+        near = near_band(world, scan.pose, bev)
+        map_labels[int(i)] = _segment(engine, scan, config, near)
+        map_world[int(i)] = world[near], map_labels[int(i)][near]
     live_labels, live_level = [], []
     for q in queries:
         scan = live_scans[int(q)]
@@ -302,8 +309,8 @@ def dufomap_changes(
     for b, q in enumerate(queries):
         pose = live_poses[q]
         added[b] = flag_share(live_level[b], live_labels[b], grid)
-        pts = np.concatenate([map_world[int(v)] for v in views[b]])
-        flags = np.concatenate([map_labels[int(v)] for v in views[b]])
+        pts = np.concatenate([map_world[int(v)][0] for v in views[b]])
+        flags = np.concatenate([map_world[int(v)][1] for v in views[b]])
         removed[b] = flag_share(to_level_frame(pts, pose), flags, grid)
     maps = np.stack([spread(np.maximum(a, r), config.spread_cells) for a, r in zip(added, removed)])
     seconds["rasterise"] = time.perf_counter() - t0
@@ -324,10 +331,22 @@ def dufomap_changes(
     )
 
 
-def _segment(engine: Any, scan: Scan, config: DufomapConfig) -> np.ndarray:
+def near_band(
+    world: np.ndarray, pose: np.ndarray, bev: BEVConfig, margin_m: float = 1.0
+) -> np.ndarray:
+    """bool ``[N]``: world points ``[N, 3]`` whose height above the ground under a sensor at
+    ``pose`` lies within ``margin_m`` of the BEV band (a nearby live sensor stands on ground
+    of about the same height; the raster tests the band exactly in the live frame)."""
+    h = world[:, 2] - pose[2, 3] + bev.height_offset_m
+    return np.asarray((h >= bev.z_min_m - margin_m) & (h <= bev.z_max_m + margin_m))
+
+
+def _segment(
+    engine: Any, scan: Scan, config: DufomapConfig, select: np.ndarray | None = None
+) -> np.ndarray:
     """bool ``[N]``: the scan's points DUFOMap calls dynamic (seen through by some ray);
-    points cut by range are never flagged."""
-    keep = _in_range(scan, config)
+    points cut by range, or outside ``select``, are never flagged."""
+    keep = _in_range(scan, config) if select is None else _in_range(scan, config) & select
     flags = np.zeros(len(scan.points), dtype=bool)
     if keep.any():
         pts = np.ascontiguousarray(scan.points[keep, :3])
