@@ -14,6 +14,7 @@ comparison of another configuration in the same folder is refused unless ``overw
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,6 +32,8 @@ from toolkit.core.runfolder import Overwrite, content_id, file_digest, open_run
 from toolkit.image.preprocess import PREPROCESS_KIND, PreprocessResult, open_stacks
 
 LOCALIZERS = ("classifier", "retrieval")
+#: Detectors that ask no localizer, compared on the same live images (``compare --peer``).
+PEERS = ("dufomap",)
 #: The run-folder kind of ``mapdiag compare``'s output.
 COMPARISON_KIND = "comparison"
 
@@ -68,10 +71,10 @@ def comparison_table(pair: PairResult, truth: str = "exact") -> dict[str, Any]:
             f"truth (missing: {missing + ([truth] if truth not in pair.truths else [])})"
         )
     table: dict[str, Any] = {}
-    for name in LOCALIZERS:
+    for name in [*LOCALIZERS, *(n for n in pair.detections if n not in LOCALIZERS)]:
         s = pair.scores[name][truth]
         table[name] = {
-            "top1": s["localizer_top1"],
+            "top1": s["localizer_top1"],  # None for a peer (it asks no localizer)
             "cell_map": s["cell"]["map"],
             "region_ap": s["region"]["ap"],
             "cell_positive_rate": s["cell"]["positive_rate"],
@@ -99,10 +102,11 @@ class Comparison:
             f"{'localizer':<12}{'top-1':>7}{'cell mAP':>10}{'random':>8}{'region AP':>11}"
             f"{'random':>8}",
         ]
-        for name in LOCALIZERS:
+        for name in [n for n in self.table if isinstance(self.table[n], dict)]:
             r = self.table[name]
+            top1 = "-" if r["top1"] is None else f"{r['top1']:.3f}"
             lines.append(
-                f"{name:<12}{r['top1']:>7.3f}{r['cell_map']:>10.3f}{r['cell_positive_rate']:>8.3f}"
+                f"{name:<12}{top1:>7}{r['cell_map']:>10.3f}{r['cell_positive_rate']:>8.3f}"
                 f"{r['region_ap']:>11.3f}{r['region_positive_rate']:>8.3f}"
             )
         corr = self.table["map_rank_correlation"]
@@ -123,6 +127,7 @@ def compare_localizers(
     index: str | Path | None = None,
     detect_config: DetectConfig | None = None,
     truth: str = "exact",
+    peers: Sequence[str] = (),
     overwrite: Overwrite = False,
     device: str = "auto",
     progress: bool = True,
@@ -140,6 +145,8 @@ def compare_localizers(
         index: the map session's database; default: built into ``out/index`` from the map
             session's stack, which ``stacks`` must then hold.
         truth: ``exact`` (simulated worlds) or ``data`` (registration-based).
+        peers: detectors that ask no localizer, scored on the same live images beside them:
+            ``dufomap`` (:mod:`diagnosis.change.dufomap`, ``detect_config.dufomap``).
     """
     out = Path(out)
     stacks = stacks if isinstance(stacks, PreprocessResult) else open_stacks(stacks)
@@ -157,7 +164,7 @@ def compare_localizers(
             f"preprocess {map_session} with the other sessions"
         )
     detect_config = detect_config or DetectConfig()
-    key = {
+    key: dict[str, Any] = {
         "live_session": live_session,
         "map_session": map_session,
         "classifier_sha256": file_digest(classifier),
@@ -167,6 +174,11 @@ def compare_localizers(
         "truth": truth,
         "stacks": str(stacks.out.resolve()),
     }
+    unknown = sorted(set(peers) - set(PEERS))
+    if unknown:
+        raise ConfigError(f"unknown peer(s) {unknown}: the peers are {', '.join(PEERS)}")
+    if peers:
+        key["peers"] = list(peers)
     inputs = {
         "stacks": content_id(stacks.out, PREPROCESS_KIND),
         "index": content_id(index, INDEX_KIND) if index is not None else None,
@@ -197,7 +209,30 @@ def compare_localizers(
             truth_kinds=(truth,),
             progress=progress,
         )
+        for peer in peers:
+            _add_peer(pair, stacks, out / peer, detect_config, truth, progress)
         result = Comparison(pair, truth, comparison_table(pair, truth))
         write_json(out / "comparison.json", {"pair": pair.name, "truth": truth, **result.table})
         run.commit(files=["comparison.json"])
     return result
+
+
+def _add_peer(
+    pair: PairResult,
+    stacks: PreprocessResult,
+    out: Path,
+    config: DetectConfig,
+    truth: str,
+    progress: bool,
+) -> None:
+    """DUFOMap's detection of the pair's live images (kept in ``out``) and its scores."""
+    from diagnosis.change.dufomap_detect import detect_dufomap
+    from diagnosis.score.scoring import score_detection
+
+    det = detect_dufomap(
+        stacks, pair.live_session, pair.map_session, out, config=config.dufomap,
+        live=config.live, wfm=config.wfm, indices=pair.image_ids, overwrite="stale",
+        progress=progress,
+    )  # fmt: skip
+    pair.detections["dufomap"] = det
+    pair.scores["dufomap"] = {truth: score_detection(det, pair.truths[truth])}

@@ -27,6 +27,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--truth", choices=["exact", "data"], default="exact",
         help="exact (simulator object ids) or data (registration + height differencing)",
     )  # fmt: skip
+    parser.add_argument(
+        "--peer", action="append", choices=["dufomap"], default=[],
+        help="also a detector that asks no localizer, on the same live images: dufomap (both "
+        "sessions' raw scans and poses; its default setting)",
+    )  # fmt: skip
     parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     add_method_arguments(parser)
@@ -45,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
         index=args.index,
         detect_config=config_from_args(args),
         truth=args.truth,
+        peers=tuple(dict.fromkeys(args.peer)),
         overwrite=args.overwrite,
         device=args.device,
         progress=not args.no_progress,
