@@ -33,6 +33,7 @@ from diagnosis.demo_steps import demo_world, multimap_record
 from diagnosis.localizer.classifier import ClassifierConfig
 from diagnosis.localizer.train_classifier import train_classifier
 from diagnosis.score.experiments import PairResult, diagnose_pair, pair_name
+from diagnosis.score.peers import pair_peers
 from retrieval.train import descriptor_config, train_descriptor
 from toolkit.core.config import check_fields, from_dict, param, replace, to_dict
 from toolkit.core.errors import ConfigError
@@ -377,6 +378,12 @@ def _diagnose_pairs(
             "presets",
             partial(steps.presets, stacks, localizers, pair, folder, config, truth, progress),
         )
+        found.presets[name] |= stages.run(  # the ray-casting peer beside the default evidence
+            "dufomap peer",
+            partial(pair_peers, stacks, localizers, pair, folder / "dufomap",
+                    steps.detect_config(config, config.live_every), truth=truth,
+                    progress=progress),
+        )  # fmt: skip
         if not found.study and truth in pair.truths:
             found.study[name] = stages.run(
                 "study", partial(steps.study, stacks, localizers, pair, config, truth)

@@ -74,8 +74,55 @@ def preset_section(presets: Mapping[str, Any]) -> Section:
             "live scan occupies, 'removed' the cells it leaves empty (objects gone since the "
             "map: only the map can show them)."
         ],
-        tables=[Table(PRESET_HEADER, preset_rows(presets), "protocol")],
+        tables=[Table(PRESET_HEADER, preset_rows(presets), "protocol")]
+        + ([Table(PEER_HEADER, peers, PEER_CAPTION)] if (peers := peer_rows(presets)) else []),
     )
+
+
+PEER_HEADER = [
+    "pair",
+    "DUFOMap setting",
+    "s / image: DUFOMap",
+    "classifier",
+    "retrieval",
+    "classifier / DUFOMap: cell [95%]",
+    "added",
+    "removed",
+    "retrieval / DUFOMap: cell [95%]",
+    "added",
+    "removed",
+]
+PEER_CAPTION = (
+    "the ray-casting peer: DUFOMap (diagnosis.change.dufomap; both sessions' raw scans and "
+    "poses integrated, points seen through flagged: live = added, map = removed) on the same "
+    "cells, its protocol row above ('dufomap'). Here the default evidence's mean cell AP over "
+    "DUFOMap's per side, paired-bootstrap 95% interval (above 1: the localizer's evidence "
+    "wins), and wall time per live image (DUFOMap: integration, segmentation, rasterisation "
+    "over the pair; mapdiag: the default evidence's detection of 16 images)"
+)
+
+
+def _seconds(x: Any) -> str:
+    return "n/a" if x is None or x != x else f"{x:.2f}"
+
+
+def peer_rows(presets: Mapping[str, Any]) -> list[list[str]]:
+    """One row per (pair, DUFOMap setting) from ``metrics["presets"][pair]["dufomap"]``."""
+    rows = []
+    for pair, by_loc in presets.items():
+        for setting, f in by_loc.get("dufomap", {}).items():
+            cfg, ref = f.get("setting", {}), f.get("reference_seconds_per_image", {})
+            described = (
+                f"{setting}: {cfg.get('resolution_m')} m voxels, every "
+                f"{cfg.get('map_every')}/{cfg.get('live_every')} map/live scan"
+            )
+            row = [pair, described, _seconds(f.get("seconds_per_image"))]
+            row += [_seconds(ref.get(loc)) for loc in ("classifier", "retrieval")]
+            for loc in ("classifier", "retrieval"):
+                vs = f.get("versus", {}).get(loc, {})
+                row += [format_interval(vs.get(side)) for side in ("all", "added", "removed")]
+            rows.append(row)
+    return rows
 
 
 def study_section(studies: Mapping[str, Mapping[str, PairStudy]], figs: Path) -> Section:

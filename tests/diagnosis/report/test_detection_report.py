@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
-from diagnosis.report.detection_report import PRESET_HEADER, multimap_truth_text, preset_rows
+from diagnosis.report.detection_report import (
+    PEER_HEADER,
+    PRESET_HEADER,
+    multimap_truth_text,
+    peer_rows,
+    preset_rows,
+)
 
 
 def _interval(value: float) -> dict[str, float]:
@@ -46,3 +52,28 @@ def test_multimap_truth_text_is_empty_without_truth_and_one_line_with_it() -> No
     assert "median, 3.3 m^2" in text
     assert "inconsistency AP 0.500 (positive rate 0.250), Spearman n/a" in text
     assert text.endswith("flagged pairs changed n/a.")
+
+
+def test_peer_rows_put_dufomap_beside_the_default_evidence_with_times() -> None:
+    """The DUFOMap rows: its setting, seconds per image beside each localizer's, and the
+    default evidence over DUFOMap per side (a missing localizer reads n/a)."""
+    vs = {"all": _interval(1.0), "added": _interval(1.5), "removed": _interval(0.25)}
+    fig = {
+        "setting": {"resolution_m": 0.3, "map_every": 12, "live_every": 12},
+        "seconds_per_image": 0.2345,
+        "reference_seconds_per_image": {"classifier": 0.05},
+        "versus": {"classifier": vs},
+    }
+    presets = {"WI->SP": {"classifier": {"default": {}}, "dufomap": {"demo": fig}}}
+    (row,) = peer_rows(presets)
+    assert len(row) == len(PEER_HEADER)
+    assert row[:5] == [
+        "WI->SP",
+        "demo: 0.3 m voxels, every 12/12 map/live scan",
+        "0.23",
+        "0.05",
+        "n/a",
+    ]
+    assert row[5:8] == ["1.00 [0.50, 1.50]", "1.50 [1.00, 2.00]", "0.25 [-0.25, 0.75]"]
+    assert row[8:] == ["n/a", "n/a", "n/a"]
+    assert peer_rows({"WI->SP": {"classifier": {}}}) == []
