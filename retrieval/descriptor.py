@@ -16,7 +16,8 @@ Global pooling: GeM (generalised mean, learnable exponent, Radenovic et al. 2018
 because it is translation invariant (our traversals sit up to +-1.5 m apart laterally and the
 training shifts images by a few pixels) and a masked-out region does not own fixed descriptor
 slots, so a masked query of an unchanged region still lands near its place; a layout-keeping
-``grid`` pooling (``grid x grid`` average cells, flattened) is the named alternative.
+``grid`` pooling (``grid x grid`` average cells, flattened) and ``ring`` (GeM per ring about
+the sensor, :mod:`retrieval.pooling`) are the named alternatives.
 
 Normalisation: GroupNorm by default (batch independent, so 1- and N-process CPU training give
 the same weights; SyncBatchNorm does not run on CPU); ``batch`` is an option for GPUs.
@@ -35,6 +36,7 @@ import torch.nn.functional as F
 import torchvision
 from torch import nn
 
+from retrieval.pooling import GeM, RingGeM
 from toolkit.core.config import check_fields, param
 from toolkit.core.errors import ConfigError
 from toolkit.learn.checkpoint import CheckpointError, load_weights_file
@@ -53,9 +55,12 @@ class DescriptorConfig:
     norm: Literal["group", "batch"] = param(
         "group", "normalisation in G and D (group: identical 1- and N-process CPU training)"
     )
-    pooling: Literal["gem", "grid"] = param(
-        "gem", "global pooling: gem (translation invariant) or grid (keeps coarse layout)"
+    pooling: Literal["gem", "grid", "ring"] = param(
+        "gem",
+        "global pooling: gem (translation invariant), grid (keeps coarse layout) or ring "
+        "(GeM per ring about the sensor: turn invariant, keeps distance)",
     )
+    rings: int = param(2, "ring pooling: rings of feature cells about the sensor", ">= 1")
     gem_p: float = param(3.0, "initial GeM exponent (learned)", "> 0")
     grid: int = param(2, "grid pooling: cells per side", ">= 1")
     disc_blocks: tuple[int, ...] = param(
@@ -220,19 +225,6 @@ BACKBONES: dict[str, Callable[[int, DescriptorConfig], Backbone]] = {
 }
 
 
-class GeM(nn.Module):
-    """Generalised mean ``(mean x^p)^(1/p)``, learned ``p``: ``[B x C x H x W] -> [B x C]``."""
-
-    def __init__(self, p: float = 3.0, eps: float = 1e-6) -> None:
-        super().__init__()
-        self.p = nn.Parameter(torch.tensor(float(p)))
-        self.eps = eps
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        p = self.p.clamp(min=1.0)
-        return x.clamp(min=self.eps).pow(p).mean(dim=(2, 3)).pow(1.0 / p)
-
-
 class Descriptor(nn.Module):
     """``G``: backbone + global pooling + linear + L2 normalisation (seed 002 eqs. (1)-(2))."""
 
@@ -247,6 +239,9 @@ class Descriptor(nn.Module):
         if config.pooling == "gem":
             self.pool: nn.Module = GeM(config.gem_p)
             pooled = c
+        elif config.pooling == "ring":
+            self.pool = RingGeM(config.rings, config.gem_p)
+            pooled = c * config.rings
         else:
             self.pool = nn.Sequential(nn.AdaptiveAvgPool2d(config.grid), nn.Flatten())
             pooled = c * config.grid**2

@@ -75,6 +75,18 @@ def test_grid_pooling_keeps_layout() -> None:
     assert g(torch.rand(2, 1, 64, 48))[0].shape == (2, 16)
 
 
+def test_ring_pooling_head_takes_channels_times_rings() -> None:
+    config = DescriptorConfig(width=8, dim=16, pooling="ring", rings=2)
+    g = build_descriptor(config, 1).eval()
+    assert g.head.in_features == 64 * 2  # 8 * width channels x 2 rings
+    x = torch.rand(2, 1, 128, 128)
+    with torch.no_grad():
+        z, turned = g(x)[0], g(torch.rot90(x, 1, dims=(2, 3)))[0]
+    # the CNN's filters are not turn equivariant, so only the pooling's part is exact: the
+    # descriptor of a turned image is near, not equal (training with yaw makes it nearer)
+    assert z.shape == (2, 16) and torch.isfinite(turned).all()
+
+
 def test_gem_known_values() -> None:
     x = torch.tensor([1.0, 2.0]).reshape(1, 1, 1, 2)
     with torch.no_grad():
