@@ -48,6 +48,7 @@ from toolkit.core.io import write_json
 from toolkit.datasets import open_session
 from toolkit.image.places import PlaceConfig
 from toolkit.image.preprocess import PreprocessConfig, preprocess
+from toolkit.image.stacks import level_points
 from toolkit.learn.training import TrainConfig
 from toolkit.score.bootstrap import format_interval, ratio_of_means
 from toolkit.score.metrics import cell_level
@@ -83,6 +84,25 @@ def sim_classifier(work: Path, epochs: int) -> Path:
     return run.best_path
 
 
+def ground_offset(fmt: str, root: Path, session: str, indices: list[int]) -> float | None:
+    """Sensor height above ground [m] for the BEV band: KITTI's known 1.73 m (None), else the
+    median over the scans of the 10th percentile of the *levelled* z within 1.5-6 m.
+
+    preprocess's own estimate (5th percentile of the unlevelled z within 3-15 m) reads
+    2.5-3.2 m on BALM's scans, whose ground falls away around the robot: the 0.5-1.5 m band
+    then misses every pasted object (no changed cell at all on the revisit pair).
+    """
+    if fmt == "kitti":
+        return None
+    scans = open_session(fmt, root, session)
+    levels = []
+    for i in indices:
+        p = level_points(scans[i].points, scans[i].pose)
+        r = np.hypot(p[:, 0], p[:, 1])
+        levels.append(float(np.percentile(p[(r > 1.5) & (r < 6.0), 2], 10)))
+    return -float(np.median(levels))
+
+
 def run_trial(
     name: str, trial: int, work: Path, sim: ClassifierLocalizer, untrained: ClassifierLocalizer
 ) -> dict[str, Any]:
@@ -94,7 +114,10 @@ def run_trial(
         DATA / folder, pasted, format=fmt, session=session, map_scans=m_idx, live_scans=l_idx,
         config=PasteConfig(seed=trial),
     )  # fmt: skip
-    config = PreprocessConfig(map_session="map", places=PlaceConfig(min_images=1))
+    offset = ground_offset(fmt, DATA / folder, session, m_idx + l_idx)
+    config = PreprocessConfig(
+        height_offset_m=offset, map_session="map", places=PlaceConfig(min_images=1)
+    )
     stacks = preprocess(pasted, here / "stacks", config, progress=False)
     live, mstack = stacks.stacks["live"], stacks.stacks["map"]
     ids = np.arange(len(live.scan_index))
