@@ -220,6 +220,63 @@ def diagnose_maps(
     return result
 
 
+def evidence_diagnosis(
+    stacks: PreprocessResult,
+    models: Mapping[str, str | Path],
+    *,
+    query: str | None = None,
+    twins: int = 5,
+    config: MultiMapConfig | None = None,
+) -> MultiMapResult:
+    """Mutual diagnosis by change evidence instead of localization (issue 19): the query images
+    against each map's own twins through that map's change network (evidence kind
+    ``learned``; ``models``: map session -> its weights file, trained on that session alone).
+    A (place, map) pair's inconsistency is the mean over the place's queries of the image's
+    evidence (its mean over occupied pixels); a pair is flagged when that exceeds
+    ``flag_threshold`` times the largest pair's. ``consistent`` is True where a query's
+    evidence against the map is at most the median over maps."""
+    from diagnosis.change.fusion import FusionConfig
+    from diagnosis.evidence.registry import EvidenceConfig, EvidenceInputs, gather_evidence
+    from diagnosis.evidence.twin import stack_twins
+    from diagnosis.localizer.localization import query_sets
+    from toolkit.learn.splits import SplitConfig
+
+    config = config or MultiMapConfig()
+    names = _sessions(stacks, list(models))
+    if len(names) < 2:
+        raise ConfigError(f"mutual diagnosis needs at least two maps, got {names}")
+    sets = query_sets(stacks, SplitConfig())
+    picked = [q for q in sets if query is None or q.name in (query, f"{query} held-out")]
+    if not picked:
+        raise ConfigError(f"no query set {query!r} in {stacks.out} ({[q.name for q in sets]})")
+    held = picked[0]
+    images = torch.from_numpy(held.stack.float_images(held.indices))
+    poses, targets = held.stack.poses[held.indices], held.stack.places[held.indices]
+    _, h, w = images.shape[1:]
+    whole = torch.tensor([[0, 0, h, w]]).expand(len(images), 1, 4).clone()
+    scores = []
+    for name in names:
+        view = stack_twins(images, poses, stacks.stacks[name], twins)
+        x = EvidenceInputs(None, images, torch.as_tensor(targets), whole, "keep", view.views,  # type: ignore[arg-type]
+                           stacks.stacks[name].bev.resolution_m)  # type: ignore[union-attr]  # fmt: skip
+        cfg = EvidenceConfig(kind="learned", model=str(models[name]), twins=twins)
+        scores.append(gather_evidence(x, cfg, FusionConfig()).values[:, 0].numpy())
+    score = np.stack(scores, axis=1)  # [Q, N]
+    places, inverse, counts = np.unique(targets, return_inverse=True, return_counts=True)
+    table = np.zeros((len(places), len(names)))
+    np.add.at(table, inverse, score)
+    table /= counts[:, None]
+    top = table.max() if table.size else 0.0
+    flagged = [
+        (int(places[k]), names[j])
+        for k in range(len(places))
+        for j in range(len(names))
+        if counts[k] >= config.min_queries and top > 0 and table[k, j] > config.flag_threshold * top
+    ]
+    consistent = score <= np.median(score, axis=1, keepdims=True)
+    return MultiMapResult(names, places, consistent, table, counts, flagged, held.name)
+
+
 def _sessions(stacks: PreprocessResult, sessions: Sequence[str] | None) -> list[str]:
     names = list(sessions) if sessions else list(stacks.stacks)
     unknown = sorted(set(names) - set(stacks.stacks))

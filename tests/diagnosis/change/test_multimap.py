@@ -160,3 +160,24 @@ def test_result_reads_back_from_its_json() -> None:
     assert back.render() == result.render() and back.flagged == result.flagged
     assert np.array_equal(back.consistent, result.consistent)
     assert back.query_session == "a"
+
+
+def test_evidence_diagnosis_table(tiny_stacks: Path, tmp_path: Path) -> None:
+    """Issue 19: each map's twins against the query images through a change network; one
+    row per place the queries visit, one column per map, each the mean image evidence."""
+    from diagnosis.change.multimap import evidence_diagnosis
+    from diagnosis.evidence.learn_change import ChangeNetConfig, train_change_net
+    from toolkit.core.errors import ConfigError
+    from toolkit.image.preprocess import open_stacks
+
+    stacks = open_stacks(tiny_stacks)
+    tiny = ChangeNetConfig(steps=2, batch=2, channels=4, dim=4, donors=5)
+    model = train_change_net(stacks.stacks[stacks.map_session], tiny, tmp_path / "net")
+    maps = list(stacks.stacks)[:3]
+    result = evidence_diagnosis(stacks, {m: model for m in maps}, twins=2)
+    assert result.maps == maps and result.query_set.endswith("held-out")
+    assert result.inconsistency.shape == (len(result.places), len(maps))
+    assert np.isfinite(result.inconsistency).all() and (result.inconsistency >= 0).all()
+    assert result.consistent.shape == (result.counts.sum(), len(maps))
+    with pytest.raises(ConfigError, match="at least two maps"):
+        evidence_diagnosis(stacks, {maps[0]: model})
