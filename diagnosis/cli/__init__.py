@@ -26,6 +26,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train-classifier": ("diagnosis.cli.train_classifier", "train the place classifier localizer"),
     "train-descriptor": ("diagnosis.cli.train_descriptor", "train the retrieval descriptor"),
     "index": ("diagnosis.cli.index", "build the retrieval database of a trained descriptor"),
+    "train-change": (
+        "diagnosis.cli.train_change",
+        "train the learned change evidence's network on a map season alone",
+    ),
     "detect": ("diagnosis.cli.detect", "change maps of a live session (WFM or DSL)"),
     "score": ("diagnosis.cli.score", "score change maps against ground truth"),
     "compare": ("diagnosis.cli.compare", "classifier vs retrieval on the same live images"),

@@ -1,0 +1,39 @@
+"""``mapdiag train-change`` (diagnosis.cli.train_change), and ``detect`` with its network."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from diagnosis.change.detect import Detection
+from diagnosis.cli import main
+
+TINY = ["--steps", "2", "--batch", "2", "--channels", "4", "--dim", "4", "--donors", "5"]
+
+
+def test_train_change_then_detect_with_it(
+    stacks: Path, classifier: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    net = tmp_path / "net"
+    assert main(["-q", "train-change", str(stacks), "--out", str(net), *TINY]) == 0
+    assert "2012-01-22" in capsys.readouterr().out and (net / "change.safetensors").is_file()
+    det = tmp_path / "det"
+    rc = main(
+        ["-q", "detect", str(stacks), "--live", "2012-03-31", "--checkpoint", str(classifier),
+         "--out", str(det), "--live-every", "10", "--wfm-windows", "4", "--wfm-evidence-kind",
+         "learned", "--wfm-evidence-model", str(net / "change.safetensors"), "--device", "cpu",
+         "--no-progress"]
+    )  # fmt: skip
+    assert rc == 0
+    d = Detection.load(det)
+    assert d.maps.shape[1:] == (128, 128) and np.isfinite(d.maps).all() and d.maps.max() > 0
+
+
+def test_unknown_session_is_one_line(
+    stacks: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rc = main(["train-change", str(stacks), "--out", str(tmp_path / "n"), "--map-session", "x"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "no session 'x'" in err and "Traceback" not in err
