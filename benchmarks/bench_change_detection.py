@@ -198,7 +198,8 @@ def run_pair(
                 loc, images, torch.as_tensor(live.places[ids]), windows, "keep", twins.views, res
             )
             refs["default"] = DEFAULT_MAPS.get((map_s, live_s, name), np.zeros(0))
-            out[name].update(learned_rows(work, map_s, name, mstack, x, truths, base, cfg,
+            train_on = stacks.stacks[stacks.map_session]
+            out[name].update(learned_rows(work, map_s, name, train_on, x, truths, base, cfg,
                                           learned, refs))  # fmt: skip
         if dsl:
             out[name]["dsl"] = dsl_table(folder, name, loc, images, live.places[ids],
@@ -281,14 +282,15 @@ def learned_rows(
     work: Path, map_s: str, name: str, mstack: Any, x: EvidenceInputs, truths: list,
     base: Any, cfg: ProtocolConfig, variants: tuple[str, ...], refs: dict[str, np.ndarray],
 ) -> dict[str, Any]:  # fmt: skip
-    """Each learned variant trained on the map season (cached in ``work/nets``), scored by
-    the protocol, with its cell mAP over the references' (untrained network, default
-    evidence) as a ratio with its paired interval."""
+    """Each learned variant trained on ``mstack`` (the world's map season, 5 traversals, for
+    every pair: no query season is ever trained on; cached in ``work/nets``), scored by the
+    protocol, with its cell mAP over the references' (untrained network, default evidence)
+    as a ratio with its paired interval."""
     out: dict[str, Any] = {}
     for variant in variants:
         net = from_dict(ChangeNetConfig, LEARNED[variant])
         head = net.backbone == "head"
-        folder = work / "nets" / variant / map_s / (name if head else "any")
+        folder = work / "nets" / variant / mstack.session / (f"{name}-{map_s}" if head else "any")
         start = time.perf_counter()
         model = train_change_net(mstack, net, folder, localizer=x.localizer if head else None)
         took = time.perf_counter() - start
