@@ -224,6 +224,29 @@ class SimConfig:
         check(self.pedestrians_per_scan >= 0, "pedestrians_per_scan", "must be >= 0")
 
 
+#: The hard-world trajectories (issue 17, :mod:`toolkit.sim.variants`): half of each query
+#: season's traversals reversed, half walked on the footpath (1.4 m beyond the kerb of a 6.5 m
+#: sidewalk, 4.4 m or more from every map traversal), each covering 60-100% of the route from
+#: anywhere along it; every traversal drives up to 2 m off the road's centre line.
+HARD_TRAJECTORIES: dict[str, Any] = {
+    "query_reverse": 0.5,
+    "query_footpath": 0.5,
+    "query_route_share": (0.6, 1.0),
+    "footpath_offset_m": 1.4,
+    "sidewalk_m": 6.5,
+    "lateral_offset_m": 2.0,
+}
+#: The trajectories before issue 17: every traversal drives the whole route forward on the
+#: road, within 1.5 m of its centre line (``sim_config("small", **PLAIN_TRAJECTORIES)``).
+PLAIN_TRAJECTORIES: dict[str, Any] = {
+    "query_reverse": 0.0,
+    "query_footpath": 0.0,
+    "query_route_share": (1.0, 1.0),
+    "footpath_offset_m": 1.6,
+    "sidewalk_m": 3.0,
+    "lateral_offset_m": 1.5,
+}
+
 #: Size presets. ``tiny``: tests (~105 scans a traversal, 3 map traversals, 5-7 places, 1 deg
 #: azimuth: 11.5k rays instead of the real 69k); ``small``: the demo (~575 scans a traversal,
 #: 5 map traversals, every query season driven twice for map maintenance's update and

@@ -16,6 +16,7 @@ from diagnosis.localizer.train_classifier import ClassifierTraining, train_class
 from tests.diagnosis.ddp_train import TINY_CLASSIFIER
 from tests.fixtures.localizer import tiny
 from toolkit.image.preprocess import open_stacks
+from toolkit.learn import augment
 from toolkit.learn.checkpoint import load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -34,6 +35,34 @@ class TestTraining:
         assert torch.allclose(probs.sum(1), torch.ones(len(query)), atol=1e-5)
         # 4 places: chance is 0.25.
         assert (probs.argmax(1).numpy() == query.places).mean() >= 0.6
+
+    def test_yaw_augmentation_turns_the_training_images(
+        self, stacks: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    ) -> None:
+        # A reversed traversal sees its place turned by ~180 deg (issue 17's hard world); with
+        # yaw_probability the classifier trains on images turned by any yaw (labels are places
+        # by position, so a turned image keeps its place), without it by the small jitter only.
+        import diagnosis.localizer.train_classifier as module
+
+        seen: list[torch.Tensor] = []
+        apply = module.augment.apply
+
+        def spy(images: torch.Tensor, params: augment.AugmentParams) -> torch.Tensor:
+            seen.append(params.angle)
+            return apply(images, params)
+
+        monkeypatch.setattr(module.augment, "apply", spy)
+        for p in (0.0, 1.0):
+            seen.clear()
+            config = tiny(augment={"mask_sides": [8, 16], "yaw_probability": p})
+            train_classifier(stacks, tmp_path / f"run{p}", config, progress=False)
+            angles = torch.cat(seen).abs()
+            if p == 0.0:
+                assert angles.max() <= config.augment.rotate_deg
+            else:
+                assert (
+                    angles.max() > 90 and (angles > config.augment.rotate_deg).float().mean() > 0.9
+                )
 
     def test_resume_reaches_the_same_weights(
         self, stacks: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
