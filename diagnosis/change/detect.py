@@ -34,7 +34,14 @@ from diagnosis.localizer.protocol import Localizer
 from toolkit.core.config import check_fields, param, to_dict
 from toolkit.core.errors import ConfigError
 from toolkit.core.io import read_json, read_npy, write_json, write_npy
-from toolkit.core.runfolder import MANIFEST, Overwrite, fingerprint, open_run, read_manifest
+from toolkit.core.runfolder import (
+    MANIFEST,
+    Overwrite,
+    file_digest,
+    fingerprint,
+    open_run,
+    read_manifest,
+)
 from toolkit.image.stacks import ImageStack
 from toolkit.learn.inputs import RecordedModel, check_inputs, stack_inputs
 from toolkit.learn.training import Dist
@@ -212,6 +219,9 @@ def detect(
     key = detection_key(localizer, stack, config, ids, map_session)
     if twins is not None:
         key["map"] = {"session": twins.session, "stack": twins.content}
+    evidence = config.wfm.evidence if config.method == "wfm" else config.dsl.evidence
+    if evidence.kind == "learned" and Path(evidence.model).is_file():
+        key["change_net"] = file_digest(evidence.model)  # retrained in place: not the same
     reads = [stack.path] + ([map_stack.path] if map_stack is not None else [])
     with open_run(out, DETECTION_KIND, key, overwrite=overwrite, reads=reads) as run:
         if run.done and not dist.active:  # (the other ranks are computing their share)

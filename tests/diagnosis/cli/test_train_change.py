@@ -9,6 +9,7 @@ import pytest
 
 from diagnosis.change.detect import Detection
 from diagnosis.cli import main
+from toolkit.core.runfolder import file_digest, read_manifest
 
 TINY = ["--steps", "2", "--batch", "2", "--channels", "4", "--dim", "4", "--donors", "5"]
 
@@ -29,6 +30,10 @@ def test_train_change_then_detect_with_it(
     assert rc == 0
     d = Detection.load(det)
     assert d.maps.shape[1:] == (128, 128) and np.isfinite(d.maps).all() and d.maps.max() > 0
+    # the detection is keyed by the network's content, not only its path (retrained in place)
+    assert read_manifest(det, "detection")["key"]["change_net"] == file_digest(
+        net / "change.safetensors"
+    )
 
 
 def test_unknown_session_is_one_line(
