@@ -71,8 +71,8 @@ class ChangeNetConfig:
         0.0, "shift a feature is matched within in training [m] (0: the same cell; faster)", ">= 0"
     )
     max_pair_m: float = param(3.0, "farthest partner from an anchor [m]", "> 0")
-    steps: int = param(240, "optimiser steps", ">= 1")
-    batch: int = param(16, "pairs per step", ">= 1")
+    steps: int = param(150, "optimiser steps", ">= 1")
+    batch: int = param(8, "pairs per step", ">= 1")
     lr: float = param(2e-3, "Adam learning rate", "> 0")
     donors: int = param(200, "map images objects are taken from", ">= 1")
     seed: int = param(0, "seed of the pairs, pastes, nuisance and weights", ">= 0")
