@@ -30,9 +30,10 @@ from diagnosis.change.compare import comparison_table
 from diagnosis.change.fusion import FusionConfig
 from diagnosis.demo_results import DemoMetrics, PairStudy, PairSweeps, Record
 from diagnosis.demo_steps import demo_world, multimap_record
+from diagnosis.evidence.learn_change import ChangeNetConfig, train_change_net
 from diagnosis.localizer.classifier import ClassifierConfig
 from diagnosis.localizer.train_classifier import train_classifier
-from diagnosis.score.experiments import PairResult, diagnose_pair, pair_name
+from diagnosis.score.experiments import PairResult, diagnose_pair, pair_name, preset_scores
 from diagnosis.score.peers import pair_peers
 from retrieval.train import descriptor_config, train_descriptor
 from toolkit.core.config import check_fields, from_dict, param, replace, to_dict
@@ -89,6 +90,10 @@ class DemoConfig:
     study_sides: tuple[int, ...] = param(
         (25, 50, 75, 100), "study: mask sides [px] whose localizability is measured", ">= 1"
     )
+    change_net_steps: int = param(
+        150, "learned evidence: change network steps on the map season (0, or a map season "
+        "driven once: no learned rows)", ">= 0",
+    )  # fmt: skip
     fusion: FusionConfig = field(default_factory=FusionConfig)
 
     def __post_init__(self) -> None:
@@ -129,6 +134,7 @@ DEMO_PRESETS: dict[str, dict[str, Any]] = {
         "th_sweep": (8.0, 20.0, 40.0),
         "query_fractions": (0.1, 0.3),
         "multimap": False,
+        "change_net_steps": 20,
     },
 }
 
@@ -351,6 +357,15 @@ def _diagnose_pairs(
     """Per season pair: the map's localizers, the diagnosis (scored on the truths ``kinds``),
     the presets, the study (on the first pair with ``truth`` only) and the sweeps."""
     found = _PairRecords()
+    net = None  # the learned evidence's change network, trained on the map season alone
+    map_stack = stacks.stacks[stacks.map_session]
+    if config.change_net_steps and len(set(map_stack.traversals.tolist())) > 1:
+        net_cfg = ChangeNetConfig(steps=config.change_net_steps, seed=config.seed)
+        net = stages.run(
+            "change net",
+            partial(train_change_net, map_stack, net_cfg,
+                    keyed(out / "runs", "change-net", net_cfg), progress=progress),
+        )  # fmt: skip
     for map_session, live_session in _pairs(config, list(stacks.stacks)):
         name = pair_name(map_session, live_session)
         folder = out / "pairs" / name.replace("->", "-")
@@ -378,6 +393,17 @@ def _diagnose_pairs(
             "presets",
             partial(steps.presets, stacks, localizers, pair, folder, config, truth, progress),
         )
+        if net is not None:  # the learned evidence beside the default (issue 19)
+            base = steps.detect_config(config, config.live_every)
+            evidence = replace(base.wfm.evidence, kind="learned", model=str(net))
+            learned = replace(base, wfm=replace(base.wfm, evidence=evidence))
+            rows = stages.run(
+                "learned evidence",
+                partial(preset_scores, stacks, localizers, pair, folder, {"learned": learned},
+                        truth=truth, progress=progress),
+            )  # fmt: skip
+            for loc, by_preset in rows.items():
+                found.presets[name].setdefault(loc, {}).update(by_preset)
         found.presets[name] |= stages.run(  # the ray-casting peer beside the default evidence
             "dufomap peer",
             partial(pair_peers, stacks, localizers, pair, folder / "dufomap",
