@@ -175,8 +175,12 @@ def score_set(trials: list[dict[str, Any]], cfg: ProtocolConfig) -> dict[str, An
     for method in METHODS:
         maps = np.concatenate([r["maps"][method] for r in trials])
         vals = [r["values"].get(method) for r in trials]
-        kw = {"values": np.concatenate(vals), "windows": windows} if vals[0] is not None else {}
-        fig = score_maps(maps, truths, base, config=cfg, **kw)
+        has_values = vals[0] is not None
+        fig = score_maps(
+            maps, truths, base, config=cfg,
+            values=np.concatenate(vals) if has_values else None,
+            windows=windows if has_values else None,
+        )  # fmt: skip
         fig["seconds_per_image"] = float(
             np.mean([r["seconds"].get(method, np.nan) for r in trials])
         )
