@@ -169,10 +169,12 @@ def paste_changes(
         "map_scans": m_idx,
         "live_scans": l_idx,
         "names": list(names),
-        "input": listing_digest([*src_map.paths, *src_live.paths]),
+    }
+    inputs = {  # new scans or poses make the paste stale (rebuilt), not refused
+        "scans": listing_digest([*src_map.paths, *src_live.paths]),
         "poses": fingerprint([src_map.poses[m_idx].tolist(), src_live.poses[l_idx].tolist()]),
     }
-    with open_run(out, PASTE_KIND, key, overwrite=overwrite, reads=[data]) as run:
+    with open_run(out, PASTE_KIND, key, inputs=inputs, overwrite=overwrite, reads=[data]) as run:
         if run.done:
             return _summary_from(out)
         run.begin()

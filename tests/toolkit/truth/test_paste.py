@@ -69,6 +69,20 @@ def test_deterministic_from_the_seed(pasted: Path, tmp_path: Path) -> None:
     assert other != read_json(pasted / "paste.json")["objects"]
 
 
+def test_a_rerun_reuses_the_paste_and_new_scans_rebuild_it(tmp_path: Path) -> None:
+    root = write_world(tmp_path / "in", scans=4)
+    first = paste_changes(root, tmp_path / "out", config=PasteConfig(added=1, removed=1))
+    scan = tmp_path / "out" / "live" / "velodyne" / "000000.bin"
+    stamp = scan.stat().st_mtime_ns
+    again = paste_changes(root, tmp_path / "out", config=PasteConfig(added=1, removed=1))
+    assert again == first and scan.stat().st_mtime_ns == stamp  # reused, not rewritten
+    write_world(tmp_path / "in", scans=4)  # the input rewritten: stale, rebuilt
+    paste_changes(root, tmp_path / "out", config=PasteConfig(added=1, removed=1))
+    assert scan.stat().st_mtime_ns != stamp
+    with pytest.raises(ConfigError, match="different configuration"):
+        paste_changes(root, tmp_path / "out", config=PasteConfig(seed=1, added=1, removed=1))
+
+
 def test_refusals(tmp_path: Path) -> None:
     root = write_world(tmp_path / "in", scans=4)
     with pytest.raises(ConfigError, match="inside"):
