@@ -35,7 +35,7 @@ from diagnosis.localizer.classifier import ClassifierConfig
 from diagnosis.localizer.train_classifier import train_classifier
 from diagnosis.score.experiments import PairResult, diagnose_pair, pair_name, preset_scores
 from diagnosis.score.peers import pair_peers
-from retrieval.train import descriptor_config, train_descriptor
+from retrieval.train import DescriptorTrainConfig, descriptor_config, train_descriptor
 from toolkit.core.config import check_fields, from_dict, param, replace, to_dict
 from toolkit.core.errors import ConfigError
 from toolkit.core.io import write_json
@@ -61,6 +61,9 @@ class DemoConfig:
     pairs: tuple[str, ...] = param(NCLT_PAIRS, "season pairs MAP:LIVE (seed 001's WI-SP, ...)")
     classifier_epochs: int = param(6, "classifier training epochs (map season)", ">= 1")
     descriptor_epochs: int = param(2, "descriptor training epochs (map season)", ">= 1")
+    descriptor_preset: str = param(
+        "cpu", "descriptor training preset (retrieval.train_config.PRESETS: cpu, recipe, ...)"
+    )
     finetune_epochs: int = param(2, "classifier epochs on another map season (map update)", ">= 1")
     train_every: int = param(2, "train on every k-th map image (neighbours 2 m apart)", ">= 1")
     live_every: int = param(12, "diagnose every k-th live image in a place class", ">= 1")
@@ -108,6 +111,12 @@ class DemoConfig:
         for name in counts:
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        from retrieval.train_config import PRESETS
+
+        if self.descriptor_preset not in PRESETS:
+            raise ConfigError(
+                f"descriptor_preset {self.descriptor_preset!r} is not one of {sorted(PRESETS)}"
+            )
         if min(self.ms_sweep, default=1) < 1 or min(self.th_sweep, default=1.0) <= 0:
             raise ConfigError(f"ms_sweep {self.ms_sweep} and th_sweep {self.th_sweep} must be > 0")
         bad = [p for p in self.pairs if not all(p.partition(":")[::2])]
@@ -296,6 +305,18 @@ def _run_demo(out: Path, config: DemoConfig, progress: bool) -> DemoResult:
     return DemoResult(out, metrics, report, stages.seconds, stages.runs)
 
 
+def descriptor_train_config(config: DemoConfig) -> DescriptorTrainConfig:
+    """The demo's descriptor training (also the benchmarks'): ``descriptor_preset`` at
+    ``descriptor_epochs``, every ``train_every``-th map image, the learning curves logged on
+    every 8th held-out and query image (information only; ``monitor_every``)."""
+    return descriptor_config(
+        config.descriptor_preset,
+        train={"epochs": config.descriptor_epochs, "seed": config.seed, "device": config.device},
+        split={"train_every": config.train_every},
+        monitor_every=8,
+    )
+
+
 def _train(
     stages: Stages, stacks: PreprocessResult, runs: Path, config: DemoConfig, progress: bool
 ) -> tuple[Path, Path]:
@@ -315,11 +336,7 @@ def _train(
             progress=progress,
         ),
     )
-    desc_cfg = descriptor_config(
-        "cpu",
-        train={"epochs": config.descriptor_epochs, "seed": config.seed, "device": config.device},
-        split={"train_every": config.train_every},
-    )
+    desc_cfg = descriptor_train_config(config)
     desc = stages.run(
         "train descriptor",
         lambda: train_descriptor(

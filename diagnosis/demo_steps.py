@@ -33,6 +33,7 @@ from toolkit.core.errors import DatasetError
 from toolkit.core.io import read_json, write_json
 from toolkit.core.runfolder import file_digest
 from toolkit.image.preprocess import PreprocessResult
+from toolkit.learn.training import read_metrics
 
 if TYPE_CHECKING:
     from diagnosis.demo import DemoConfig
@@ -137,8 +138,13 @@ def localization(
         progress=progress,
     )
     log.info("\n%s", report.render())
-    write_json(path, {"key": key, "report": report.to_dict(), "text": report.render()})
-    return report.to_dict()
+    # the descriptor's learning curve (its run's metrics.csv), for the report's table
+    record = {
+        **report.to_dict(),
+        "descriptor_epochs": read_metrics(descriptor.parent / "metrics.csv"),
+    }
+    write_json(path, {"key": key, "report": record, "text": report.render()})
+    return record
 
 
 def map_localizers(

@@ -193,6 +193,8 @@ def _localization_tables(loc: dict[str, Any]) -> list[Table]:
                 f"exclusion: {protocol['exclusion']}",
             )
         )
+    if loc.get("descriptor_epochs"):
+        tables.append(descriptor_curve_table(loc["descriptor_epochs"]))
     if loc.get("refinement"):
         tables.append(
             Table(
@@ -212,6 +214,23 @@ def _localization_tables(loc: dict[str, Any]) -> list[Table]:
             )
         )
     return tables
+
+
+def descriptor_curve_table(rows: list[dict[str, float]]) -> Table:
+    """The descriptor's recall@1 (5 m) per epoch: the validation split that selects the
+    checkpoint, then (``monitor_every``) the held-out map traversal and each query season."""
+    monitored = [k for k in rows[0] if k.startswith("r1 ")]
+    return Table(
+        ["epoch", "loss", "val R@1 (selects)"] + [k[3:] for k in monitored],
+        [
+            [int(r["epoch"]) + 1, _f(r.get("total", float("nan"))), _f(r["val_recall1"])]
+            + [_f(r[k]) for k in monitored]
+            for r in rows
+        ],
+        "descriptor training, recall@1 at 5 m per epoch: the map season's validation split "
+        "chooses the checkpoint; the held-out traversal and the query seasons are shown for "
+        "information only (every 8th image) and never select",
+    )
 
 
 def _localization_section(r: ReportInputs) -> Section:

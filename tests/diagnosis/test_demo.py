@@ -185,3 +185,15 @@ def test_a_pair_of_one_session_is_refused() -> None:
     config = demo_config("quick", pairs=("2012-03-31:2012-03-31",))
     with pytest.raises(ConfigError, match="one session"):
         _pairs(config, SESSIONS)
+
+
+def test_the_demo_descriptor_follows_its_preset_and_logs_curves() -> None:
+    from diagnosis.demo import descriptor_train_config
+
+    cpu = descriptor_train_config(demo_config())
+    assert cpu.lr == 1e-4 and cpu.train.epochs == 2 and cpu.monitor_every == 8
+    assert not cpu.mining.active and cpu.split.train_every == 2
+    recipe = descriptor_train_config(demo_config(descriptor_preset="recipe", descriptor_epochs=5))
+    assert recipe.mining.active and recipe.train.epochs == 5
+    with pytest.raises(ConfigError, match="descriptor_preset 'fast' is not one of"):
+        demo_config(descriptor_preset="fast")

@@ -71,3 +71,14 @@ def test_a_section_the_run_has_nothing_for_is_left_out(tmp_path: Path) -> None:
     for title in ("Why masked queries fail", "Multi-map mutual diagnosis", "Map maintenance"):
         assert title not in page  # no study, multi-map or maintenance in this run
     assert "dataset /data/nclt (NCLT layout)" in page and "<td>simulate</td><td>1.5</td>" in page
+
+
+def test_the_descriptor_curve_table_shows_every_epoch_and_monitored_set() -> None:
+    rows = [
+        {"epoch": 0.0, "total": 3.5, "val_recall1": 0.8, "r1 held-out": 0.9, "r1 2012-03-31": 0.7},
+        {"epoch": 1.0, "total": 3.0, "val_recall1": 0.9, "r1 held-out": 0.95, "r1 2012-03-31": 0.8},
+    ]
+    table = demo_report.descriptor_curve_table(rows)
+    assert table.header == ["epoch", "loss", "val R@1 (selects)", "held-out", "2012-03-31"]
+    assert [r[0] for r in table.rows] == [1, 2] and len(table.rows[0]) == 5
+    assert "never select" in table.caption
