@@ -75,14 +75,18 @@ class BeamPattern:
 
 
 def beam_pattern(
-    points: np.ndarray, bin_deg: float = 0.05, min_share: float = 0.002, min_gap_deg: float = 0.2
+    points: np.ndarray, bin_deg: float = 0.05, min_share: float = 0.002, min_gap_deg: float = 0.25
 ) -> BeamPattern:
     """The beam pattern of a real scan ``[N, 3+]`` (sensor frame; module docstring).
 
     Args:
         bin_deg: histogram bin of the elevations.
         min_share: a ring holds at least this share of the scan's points.
-        min_gap_deg: two rings are at least this far apart (the closer peak is dropped).
+        min_gap_deg: two rings are at least this far apart (the weaker peak is dropped).
+            0.25 deg: the KITTI HDL-64E's 64 lasers lie 0.33-0.5 deg apart (upper and lower
+            block); at 0.2 deg its frames read 67-75 rings, at 0.25 deg 60-64. Scans whose
+            frame origin is not the optical centre (BALM's body frame) smear the rings: the
+            pattern then holds the clearest ones only (26-66 there).
     Raises:
         ConfigError: no ring found (fewer than 100 points, or no elevation peak).
     """
