@@ -72,7 +72,9 @@ def preset_section(presets: Mapping[str, Any]) -> Section:
             "uses the live image alone (emptiness, sparsity, range, height; "
             "diagnosis.evidence.baselines), chosen on these very images. 'added' ranks the cells the "
             "live scan occupies, 'removed' the cells it leaves empty (objects gone since the "
-            "map: only the map can show them)."
+            "map: only the map can show them). dufomap: the ray-casting peer, no localizer "
+            "(both sessions' raw scans and poses; the table below sets it beside the default "
+            "evidence, with the time per live image of each)."
         ],
         tables=[Table(PRESET_HEADER, preset_rows(presets), "protocol")]
         + ([Table(PEER_HEADER, peers, PEER_CAPTION)] if (peers := peer_rows(presets)) else []),
