@@ -14,18 +14,21 @@ map season, then per query set (the map season's held-out traversal, each query 
 - R@1 at 5 m of the descriptor, raw BEV L1 and Scan Context (the recall protocol of
   ``retrieval.evaluate``: queries without a database image within 5 m are not counted), and
   what a random database image scores (the share of the database within 5 m);
-- the classifier's top-1 place accuracy;
+- the classifier's top-1 place accuracy, also on the query images turned by 180 deg (the
+  place as a traversal driven the other way sees it);
 
 each with a paired-bootstrap 95% interval over queries (``toolkit.score.bootstrap``). The hard
 world also gets R@1 per kind of query traversal (forward / reversed, road / footpath) pooled
 over the query seasons. Writes ``results.json`` and ``results.md`` under ``--root`` and
-prints the table; each world's simulation wall time is in it.
+prints the table; each world's simulation wall time is in it. ``--step`` runs one step (the
+trainings in parallel processes on a loaded machine); ``all`` then reuses what they made.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import shutil
 import time
 from dataclasses import replace
@@ -52,6 +55,7 @@ from retrieval.localizer import RetrievalLocalizer
 from retrieval.train import descriptor_config, train_descriptor
 from toolkit.datasets import open_session
 from toolkit.image.preprocess import preprocess
+from toolkit.learn.augment import rotate_yaw
 from toolkit.learn.training import TrainConfig
 from toolkit.score.bootstrap import paired_bootstrap
 from toolkit.sim import World, sim_config, simulate
@@ -95,11 +99,14 @@ def interval(values: np.ndarray) -> dict[str, float]:
     return {"value": ci.value, "low": ci.low, "high": ci.high, "n": len(v)}
 
 
-def train(stacks: Any, run: Path, seed: int, yaws: list[float]) -> tuple[dict[float, Path], Path]:
-    """The demo's classifier (once per yaw probability) and descriptor: best checkpoints."""
+def train(
+    stacks: Any, run: Path, seed: int, yaws: list[float], step: str = "all"
+) -> tuple[dict[float, Path], Path | None]:
+    """The demo's classifier (once per yaw probability) and descriptor: best checkpoints
+    (``step``: only the classifiers or only the descriptor)."""
     base = ClassifierConfig()
     clfs = {}
-    for p in yaws:
+    for p in yaws if step in ("all", "classifier") else []:
         cfg = replace(
             base,
             train=TrainConfig(epochs=6, seed=seed),
@@ -109,6 +116,8 @@ def train(stacks: Any, run: Path, seed: int, yaws: list[float]) -> tuple[dict[fl
         fit = train_classifier(stacks, run / f"classifier-yaw{p:g}", cfg, resume=True,
                                overwrite="stale", progress=False)  # fmt: skip
         clfs[p] = fit.best_path
+    if step == "classifier":
+        return clfs, None
     desc_cfg = descriptor_config("cpu", train={"epochs": 2, "seed": seed},
                                  split={"train_every": 2})  # fmt: skip
     desc = train_descriptor(stacks, run / "descriptor", desc_cfg, resume=True,
@@ -151,11 +160,13 @@ def evaluate(stacks: Any, clfs: dict[float, Path], desc: Path, run: Path, every:
         rec["random"] = near.mean(axis=1).tolist()
         images = torch.from_numpy(stack.float_images(qs.indices))
         targets = stack.places[qs.indices]
+        turned = rotate_yaw(images, math.pi)  # the place as a reversed traversal sees it
         for p, clf in classifiers.items():
-            cols = place_columns(clf.places, targets)
-            with torch.no_grad():
-                top = clf.predict(images).argmax(dim=1).numpy()
-            rec[f"classifier yaw {p:g}"] = (top == np.asarray(cols)).astype(float).tolist()
+            cols = np.asarray(place_columns(clf.places, targets))
+            for tag, batch in (("", images), (" turned 180", turned)):
+                with torch.no_grad():
+                    top = clf.predict(batch).argmax(dim=1).numpy()
+                rec[f"classifier yaw {p:g}{tag}"] = (top == cols).astype(float).tolist()
         out[qs.name] = rec
     return out
 
@@ -167,7 +178,7 @@ def _split(db: Any) -> Any:
     return from_dict(SplitConfig, db.header.get("split", {}))
 
 
-def run_world(name: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
+def run_world(name: str, seed: int, args: argparse.Namespace) -> dict[str, Any] | None:
     root = args.root / f"{name}-{seed}"
     cfg = world_config(name, args.size)
     started = time.perf_counter()
@@ -181,7 +192,12 @@ def run_world(name: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
         sim = simulate(data, args.size, seed, config=cfg, progress=False)
         sim_s, skipped = time.perf_counter() - started, bool(sim.skipped)
     stacks = preprocess(data, root / "stacks", progress=False)
+    if args.step != "all":  # one step of a world run in parallel processes
+        if args.step != "preprocess":
+            train(stacks, root / "runs", seed, args.yaw, args.step)
+        return None
     clfs, desc = train(stacks, root / "runs", seed, args.yaw)
+    assert desc is not None
     sets = evaluate(stacks, clfs, desc, root / "runs", args.every)
     world = World(cfg, seed)
     kinds = {
@@ -222,6 +238,12 @@ def main() -> None:
     parser.add_argument("--keep-scans", action="store_true")
     parser.add_argument("--size", default="small", help="world size (tiny: a smoke test)")
     parser.add_argument("--data", type=Path, default=None, help="that world, simulated before")
+    parser.add_argument(
+        "--step",
+        default="all",
+        choices=["all", "preprocess", "classifier", "descriptor"],
+        help="run only this step (then run 'all', which reuses what the steps made)",
+    )
     args = parser.parse_args()
     args.root.mkdir(parents=True, exist_ok=True)
     path = args.root / "results.json"
@@ -229,7 +251,10 @@ def main() -> None:
     for seed in args.seeds:
         for name in args.worlds:
             key = f"{name} seed {seed}"
-            results[key] = run_world(name, seed, args)
+            record = run_world(name, seed, args)
+            if record is None:
+                continue
+            results[key] = record
             path.write_text(json.dumps(results))
             (args.root / "results.md").write_text(summarise(results))
             print(summarise({key: results[key]}), flush=True)

@@ -226,15 +226,16 @@ class SimConfig:
 
 #: The hard-world trajectories (issue 17, :mod:`toolkit.sim.variants`): half of each query
 #: season's traversals reversed, half walked on the footpath (1.4 m beyond the kerb of a 6.5 m
-#: sidewalk, 4.4 m or more from every map traversal), each covering 60-100% of the route from
-#: anywhere along it; every traversal drives up to 2 m off the road's centre line.
+#: sidewalk, 4 m or more from every map traversal), each covering 60-100% of the route from
+#: anywhere along it; road traversals drive up to 2.4 m off the centre line (the map season's
+#: five spread evenly over +-2.4 m, so a footpath query has map scans within 5 m).
 HARD_TRAJECTORIES: dict[str, Any] = {
     "query_reverse": 0.5,
     "query_footpath": 0.5,
     "query_route_share": (0.6, 1.0),
     "footpath_offset_m": 1.4,
     "sidewalk_m": 6.5,
-    "lateral_offset_m": 2.0,
+    "lateral_offset_m": 2.4,
 }
 #: The trajectories before issue 17: every traversal drives the whole route forward on the
 #: road, within 1.5 m of its centre line (``sim_config("small", **PLAIN_TRAJECTORIES)``).
