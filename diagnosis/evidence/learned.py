@@ -4,7 +4,8 @@ The comparison is ``twin-features``' (:func:`diagnosis.evidence.registry.twin_di
 smallest distance over the ``twins`` nearest map views, matched within ``tolerance_m``), but
 the features are those of a network trained on the map season to move with change and stay
 put under nuisance (:mod:`diagnosis.evidence.learn_change`), read from the weights file
-``EvidenceConfig.model``. A ``head`` network reads the diagnosed localizer's feature maps, an
+``EvidenceConfig.model``, and a feature is matched within the shift the network was trained
+with (its ``tolerance_m``, not the evidence's). A ``head`` network reads the diagnosed localizer's feature maps, an
 ``own`` one the BEV images.
 """
 
@@ -17,6 +18,7 @@ import torch
 from diagnosis.change.fusion import FusionConfig
 from diagnosis.evidence.learn_change import ChangeNet, load_change_net
 from diagnosis.evidence.registry import Evidence, EvidenceConfig, EvidenceInputs, twin_distance
+from toolkit.core.config import replace
 from toolkit.core.errors import ConfigError
 
 _LOADED: dict[tuple[str, int, int], ChangeNet] = {}
@@ -53,4 +55,6 @@ def learned_evidence(x: EvidenceInputs, config: EvidenceConfig, fusion: FusionCo
         with torch.no_grad():
             return net(images, x.localizer)
 
-    return twin_distance(x, config, features)
+    # matched within the shift the network was trained to tell apart (measured on seed 0:
+    # the twin-features tolerance of 1.2 m on a network trained at 0 m loses 6% cell mAP)
+    return twin_distance(x, replace(config, tolerance_m=net.config.tolerance_m), features)
