@@ -23,7 +23,7 @@ function from the same inputs to per-pixel maps and per-window values (higher = 
 
 * ``learned`` (issue 19): as ``twin-features``, through a change network trained on the map
   season alone to tell pasted objects from cross-traversal nuisance
-  (:mod:`diagnosis.evidence.learn_change`; weights file ``model``), with the same ``twins``,
+  (:mod:`diagnosis.evidence.learn_change`; weights file ``model``), with the same ``twins``
   and ``region`` (features matched within the network's own training tolerance).
 
 Only the twin kinds (and ``learned``) can find removed objects (a live image shows them as empty space); their
