@@ -228,7 +228,8 @@ class SimConfig:
 #: season's traversals reversed, half walked on the footpath (1.4 m beyond the kerb of a 6.5 m
 #: sidewalk, 4 m or more from every map traversal), each covering 60-100% of the route from
 #: anywhere along it; road traversals drive up to 2.4 m off the centre line (the map season's
-#: five spread evenly over +-2.4 m, so a footpath query has map scans within 5 m).
+#: five spread evenly over +-2.4 m, the held-out last one never at an edge, so a footpath
+#: query has training scans within 5 m).
 HARD_TRAJECTORIES: dict[str, Any] = {
     "query_reverse": 0.5,
     "query_footpath": 0.5,

@@ -387,6 +387,11 @@ def plan_sessions(
         n = cfg.map_traversals if season == MAP_SEASON else cfg.query_traversals
         if season == MAP_SEASON and n > 1:
             offsets = rng.permutation(np.linspace(-cfg.lateral_offset_m, cfg.lateral_offset_m, n))
+            if varied is not None and n > 2 and abs(offsets[-1]) == cfg.lateral_offset_m:
+                # The held-out last traversal stays off the edges, so the training traversals
+                # (the database) span the road and footpath queries keep map scans in 5 m.
+                inner = int(np.flatnonzero(np.abs(offsets) < cfg.lateral_offset_m)[0])
+                offsets[[inner, -1]] = offsets[[-1, inner]]
         else:
             offsets = rng.uniform(-cfg.lateral_offset_m, cfg.lateral_offset_m, n)
         variants: list[Variant | None] = [None] * n

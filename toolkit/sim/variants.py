@@ -16,9 +16,10 @@ therefore draws a :class:`Variant` (``SimConfig.query_reverse``, ``query_route_s
   (the mitred offset of the route's polyline, rounded like the road), not a fold of the offset
   centre line.
 
-Map-season traversals never vary (what a localizer is trained and indexed on stays as before),
-and a configuration without variants draws nothing from the planning generator, so old worlds
-are unchanged bit for bit.
+Map-season traversals never vary (what a localizer is trained and indexed on stays as before;
+only the held-out last one is swapped off the edge of the road, so that the training traversals
+span it and a footpath query has map scans within 5 m), and a configuration without variants
+draws nothing from the planning generator, so old worlds are unchanged bit for bit.
 """
 
 from __future__ import annotations

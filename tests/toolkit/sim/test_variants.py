@@ -66,18 +66,32 @@ class TestDrawVariants:
 
 
 class TestWorld:
-    def test_the_map_season_and_the_objects_stay_as_they_were(
+    def test_the_map_season_and_the_objects_stay_as_they_were_but_the_order(
         self, worlds: tuple[World, World]
     ) -> None:
         plain, _hard = worlds
         # Same campus (the sidewalk as before, so no footpath), reversed and partial queries.
         cfg = sim_config("tiny", **{**HARD, "query_footpath": 0.0, "sidewalk_m": 3.0})
         same_campus = World(cfg, 3)
-        for a, b in zip(plain.traversals[MAP_SEASON], same_campus.traversals[MAP_SEASON]):
+        pairs = list(zip(plain.traversals[MAP_SEASON], same_campus.traversals[MAP_SEASON]))
+        offsets = sorted(a.offset_m for a, _ in pairs)
+        assert sorted(b.offset_m for _, b in pairs) == offsets  # at most two swapped
+        for a, b in pairs:  # identical up to the first moved one (its draws end elsewhere)
+            if a.offset_m != b.offset_m:
+                break
             np.testing.assert_array_equal(a.poses, b.poses)
-            assert b.variant is None
+        assert all(b.variant is None for _, b in pairs)
         np.testing.assert_array_equal(plain.parts, same_campus.parts)
         assert plain.digest() != same_campus.digest()  # the query seasons differ
+
+    def test_the_held_out_map_traversal_is_never_at_the_edge(self) -> None:
+        # Footpath queries are 4 m from the outermost map traversal on their side; held out,
+        # it would leave them no database scan within 5 m.
+        for seed in range(6):
+            world = World(sim_config("tiny", **{**HARD, "map_traversals": 5}), seed)
+            offsets = [t.offset_m for t in world.traversals[MAP_SEASON]]
+            assert sorted(offsets) == pytest.approx([-1.5, -0.75, 0.0, 0.75, 1.5])
+            assert abs(offsets[-1]) < 1.5
 
     def test_reversed_traversals_face_the_other_way(self, worlds: tuple[World, World]) -> None:
         _plain, hard = worlds
