@@ -18,6 +18,11 @@ and the default over DUFOMap. Work (the sim classifier, pasted folders) is kept 
 
     python benchmarks/bench_real_changes.py                 # trials 0-3 (seen in development)
     python benchmarks/bench_real_changes.py --trials 4 5 6 7  # held out
+
+On the 2-vCPU project machine (shared): about 5 minutes for the three sets of four trials,
+plus about 2 minutes the first time for the tiny world and its classifier (small CNN, 4
+epochs, best validation top-1 0.947 at epoch 2). Live images of a set: KITTI 3 a trial,
+BALM consecutive 6, BALM revisit 3.
 """
 
 from __future__ import annotations
