@@ -67,6 +67,9 @@ class DufomapConfig:
     map_views: int = param(3, "nearest map scans whose flagged points are 'removed'", ">= 1")
     spread_cells: int = param(1, "cells around a flagged cell that get half its score", ">= 0")
     threads: int = param(0, "DUFOMap threads (0: every core)", ">= 0")
+    label_all: bool = param(
+        True, "label every live point (off: only those near the height band, all the maps read)"
+    )
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -84,7 +87,12 @@ class DufomapConfig:
 DUFOMAP_PRESETS: dict[str, DufomapConfig] = {
     "default": DufomapConfig(),
     "demo": DufomapConfig(
-        resolution_m=0.3, inflate_hits_m=0.6, map_every=12, live_every=12, map_views=1
+        resolution_m=0.3,
+        inflate_hits_m=0.6,
+        map_every=12,
+        live_every=12,
+        map_views=1,
+        label_all=False,
     ),
     "paper": DufomapConfig(resolution_m=0.1, inflate_hits_m=0.2, map_every=1, live_every=1),
 }
@@ -123,7 +131,8 @@ class DufomapChanges:
         added, removed: float32 ``[B, G, G]`` flagged share of each cell's in-band live
             points / map-view points (0 where none).
         maps: float32 ``[B, G, G]`` the change map scored (higher = change).
-        live_labels: per image, bool ``[N_b]``: the live scan's points flagged (added).
+        live_labels: per image, bool ``[N_b]``: the live scan's points flagged (added); with
+            ``label_all`` off only points near the height band are asked, the others False.
         map_labels: map scan index -> bool ``[N]``: its points flagged (removed); only points
             near the height band are asked (:func:`near_band`), the others are False.
         map_views: int64 ``[B, K]`` the map scans read as each image's removed side.
@@ -298,8 +307,10 @@ def dufomap_changes(
     live_labels, live_level = [], []
     for q in queries:
         scan = live_scans[int(q)]
-        live_labels.append(_segment(engine, scan, config))
-        live_level.append(to_level_frame(to_world(scan), scan.pose))
+        world = to_world(scan)
+        ask = None if config.label_all else near_band(world, scan.pose, bev)
+        live_labels.append(_segment(engine, scan, config, ask))
+        live_level.append(to_level_frame(world, scan.pose))
     seconds["segment"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

@@ -159,3 +159,14 @@ def test_bad_input_is_refused_by_name(scene: tuple[ScanList, ScanList]) -> None:
         dufomap_changes(ScanList([]), live_scans, [0], BEV)
     with pytest.raises(ConfigError, match="min_range_m"):
         DufomapConfig(min_range_m=50.0, max_range_m=40.0)
+
+
+def test_labelling_only_near_the_band_gives_the_same_maps(scene: tuple[ScanList, ScanList]) -> None:
+    """``label_all=False`` asks DUFOMap only about points the raster reads: same maps, and
+    labels are a subset of the full ones."""
+    map_scans, live_scans = scene
+    full = dufomap_changes(map_scans, live_scans, [1], BEV, 0.3, CONFIG)
+    cfg = DufomapConfig(**{**CONFIG.__dict__, "label_all": False})
+    band = dufomap_changes(map_scans, live_scans, [1], BEV, 0.3, cfg)
+    np.testing.assert_array_equal(band.maps, full.maps)
+    assert (band.live_labels[0] <= full.live_labels[0]).all()
