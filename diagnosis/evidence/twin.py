@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
+from toolkit.core.errors import ConfigError
 from toolkit.core.geometry import yaw_of
 
 if TYPE_CHECKING:
@@ -59,9 +60,12 @@ def nearest_images(
     """
     live, ref = np.asarray(live_poses)[:, :2, 3], np.asarray(map_poses)[:, :2, 3]
     if not len(ref):
-        raise ValueError("the map holds no image to take a twin from")
-    if not 1 <= k <= len(ref):
-        raise ValueError(f"cannot take {k} twins from a map of {len(ref)} images")
+        raise ConfigError("the map holds no image to take a twin from")
+    if not 1 <= k <= len(ref):  # a user's setting against a small map, not a bug
+        raise ConfigError(
+            f"cannot take {k} twins from a map of {len(ref)} images: give a map session with "
+            f"more images or fewer twins (--wfm-evidence-twins / --dsl-evidence-twins)"
+        )
     d = np.linalg.norm(live[:, None, :] - ref[None, :, :], axis=2)
     idx = np.argsort(d, axis=1, kind="stable")[:, :k]
     return idx.astype(np.int64), np.take_along_axis(d, idx, axis=1)

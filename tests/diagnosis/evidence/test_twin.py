@@ -7,6 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from diagnosis.evidence.twin import map_twins, nearest_images, warp_to_live
+from toolkit.core.errors import ConfigError
 from toolkit.core.geometry import planar_pose
 
 RES = 0.5
@@ -71,7 +72,8 @@ def test_nearest_images_known_answer() -> None:
     assert (np.diff(d, axis=1) >= 0).all()
     with pytest.raises(ValueError, match="no image"):
         nearest_images(live, ref[:0])
-    with pytest.raises(ValueError, match="4 twins"):
+    # a user's setting against a small map: a ConfigError (one line, exit 2), naming the flags
+    with pytest.raises(ConfigError, match="4 twins from a map of 3 images.*--wfm-evidence-twins"):
         nearest_images(live, ref, 4)
 
 
