@@ -146,9 +146,9 @@ def truth_from_scan(
     chunks = local_map(map_session, near, prior[:3, 3], crop_m)
     world = np.concatenate(chunks) if chunks else np.zeros((0, 3))
     if not len(near):
-        registration = _rejected(f"no map scan within {config.radius_m:g} m", prior)
+        registration = _rejected(f"no map scan within {config.radius_m:g} m", prior, config)
     elif len(world) == 0:
-        registration = _rejected("the map scans near the live pose hold no points", prior)
+        registration = _rejected("the map scans near the live pose hold no points", prior, config)
     else:  # registered in the prior live frame: small coordinates, identity prior
         result = register(
             live.points, transform_points(invert(prior), world), None, config.registration
@@ -193,8 +193,9 @@ def truth_from_scan(
     )
 
 
-def _rejected(reason: str, prior: np.ndarray) -> Registration:
-    return Registration(prior, 0.0, float("inf"), "icp", False, reason)
+def _rejected(reason: str, prior: np.ndarray, config: GroundTruthConfig) -> Registration:
+    """Rejected before registering: named by the method that would have run."""
+    return Registration(prior, 0.0, float("inf"), config.registration.method, False, reason)
 
 
 def truth_from_data(
