@@ -50,9 +50,9 @@ log = logging.getLogger(__name__)
 class DufomapConfig:
     """DUFOMap's knobs (its paper: v = 0.1 m, d_s = 0.2 m, d_p = 1) and what is integrated."""
 
-    resolution_m: float = param(0.2, "DUFOMap voxel side v [m] (paper: 0.1)", "> 0")
+    resolution_m: float = param(0.3, "DUFOMap voxel side v [m] (paper: 0.1)", "> 0")
     inflate_hits_m: float = param(
-        0.4, "d_s: hits inflated by this distance [m] (paper 0.2)", ">= 0"
+        0.6, "d_s: hits inflated by this distance [m] (paper 0.2)", ">= 0"
     )
     inflate_unknown: int = param(1, "d_p: unknown voxels inflated by this many voxels", ">= 0")
     reach_m: float = param(
@@ -62,9 +62,9 @@ class DufomapConfig:
         40.0, "points farther than this from their sensor are cut [m]", "> 0"
     )
     min_range_m: float = param(0.5, "points nearer than this (the platform) are cut [m]", ">= 0")
-    map_every: int = param(4, "integrate every k-th map-session scan within reach", ">= 1")
-    live_every: int = param(4, "integrate every k-th live-session scan within reach", ">= 1")
-    map_views: int = param(3, "nearest map scans whose flagged points are 'removed'", ">= 1")
+    map_every: int = param(12, "integrate every k-th map-session scan within reach", ">= 1")
+    live_every: int = param(12, "integrate every k-th live-session scan within reach", ">= 1")
+    map_views: int = param(1, "nearest map scans whose flagged points are 'removed'", ">= 1")
     spread_cells: int = param(1, "cells around a flagged cell that get half its score", ">= 0")
     threads: int = param(0, "DUFOMap threads (0: every core)", ">= 0")
     label_all: bool = param(
@@ -80,20 +80,17 @@ class DufomapConfig:
             )
 
 
-#: Named settings. ``default``: chosen on the tuning seed (seed 0, WI->SP, 92 live images: cell
-#: mAP 0.540 against 0.527 with one map view and 0.530 for ``demo``; spread 1 beat 0 by 0.05-0.08
-#: and tied 2). ``demo``: a third of the scans and coarser voxels for the demo's time budget.
-#: ``paper``: DUFOMap's published v, d_s, d_p with every scan integrated.
+#: Named settings. ``default``: chosen on the tuning seed (seed 0, WI->SP, 92 live images):
+#: cell mAP 0.530, against 0.540 for ``fine`` (three times the scans integrated, three map views)
+#: and 0.527 for ``fine`` with one view; spreading flags to the neighbouring cells at half
+#: strength beat none by 0.05-0.07 and tied two cells. ``demo``: half of ``default``'s scans,
+#: for the demo's time budget. ``paper``: DUFOMap's published v, d_s, d_p, every scan.
 DUFOMAP_PRESETS: dict[str, DufomapConfig] = {
     "default": DufomapConfig(),
-    "demo": DufomapConfig(
-        resolution_m=0.3,
-        inflate_hits_m=0.6,
-        map_every=12,
-        live_every=12,
-        map_views=1,
-        label_all=False,
+    "fine": DufomapConfig(
+        resolution_m=0.2, inflate_hits_m=0.4, map_every=4, live_every=4, map_views=3
     ),
+    "demo": DufomapConfig(map_every=24, live_every=24, label_all=False),
     "paper": DufomapConfig(resolution_m=0.1, inflate_hits_m=0.2, map_every=1, live_every=1),
 }
 
