@@ -60,9 +60,9 @@ class DemoConfig:
     device: Literal["auto", "cpu", "cuda"] = param("auto", "auto, cpu or cuda")
     pairs: tuple[str, ...] = param(NCLT_PAIRS, "season pairs MAP:LIVE (seed 001's WI-SP, ...)")
     classifier_epochs: int = param(6, "classifier training epochs (map season)", ">= 1")
-    descriptor_epochs: int = param(2, "descriptor training epochs (map season)", ">= 1")
+    descriptor_epochs: int = param(5, "descriptor training epochs (map season)", ">= 1")
     descriptor_preset: str = param(
-        "cpu", "descriptor training preset (retrieval.train_config.PRESETS: cpu, recipe, ...)"
+        "recipe", "descriptor training preset (retrieval.train_config.PRESETS; cpu: until issue 17)"
     )
     finetune_epochs: int = param(2, "classifier epochs on another map season (map update)", ">= 1")
     train_every: int = param(2, "train on every k-th map image (neighbours 2 m apart)", ">= 1")

@@ -77,17 +77,21 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 #: The recipe from the anchors (issue 17), at the demo's schedule (5 epochs; ``long``: 15):
 #: hard negatives from a feature cache refreshed each epoch in every anchor's batch
-#: (BEVPlace++: 10 beyond 7 m), a uniform 0-360 deg yaw of every training image (BEVPlace++)
-#: with GeM's orderless pooling, so the descriptor answers a place seen turned, a sector
-#: occlusion of half the images (LoGG3D-Net), L_self alone (``conlocgan`` adds L_desc and
-#: L_adv), the CPU preset's rate halved after 4 epochs.
+#: (BEVPlace++: the 10 hardest beyond 7 m), a sector occlusion of half the images
+#: (LoGG3D-Net), L_self alone (``conlocgan`` adds L_desc and L_adv), the CPU preset's rate
+#: halved after 4 epochs. Small world, seed 0, R@1 at 5 m (held-out / SP / SU / AU): 100 /
+#: 94.2 / 90.2 / 84.6 against the former 2-epoch ``cpu`` run's 100 / 88.0 / 84.7 / 79.9.
+#: Without a yaw: the BEVPlace++ rotation of every training image (``augment.yaw_probability
+#: = 1``) cost 9-19 points unturned (91.2 / 78.5 / 69.5 / 65.6 with GeM, 91.2 / 81.8 / 74.5 /
+#: 72.2 with ``pooling = ring``) and still left queries turned by 45-180 deg at 1-9%: five
+#: CPU epochs do not teach a plain CNN turn invariance (BEVPlace++ builds it in).
 RECIPE: dict[str, Any] = {
     "lr": 1e-4,
     "lr_step_epochs": 4,
     "train": {"epochs": 5},
     "loss": {"losses": "self"},
     "mining": {"hard_negatives": 10, "negative_radius_m": 7.0},
-    "augment": {"yaw_probability": 1.0, "occlusion_probability": 0.5},
+    "augment": {"occlusion_probability": 0.5},
 }
 
 #: Named presets (nested overrides of the defaults). ``paper``: seed 002's choices (VGG16, the

@@ -190,10 +190,11 @@ def test_a_pair_of_one_session_is_refused() -> None:
 def test_the_demo_descriptor_follows_its_preset_and_logs_curves() -> None:
     from diagnosis.demo import descriptor_train_config
 
-    cpu = descriptor_train_config(demo_config())
-    assert cpu.lr == 1e-4 and cpu.train.epochs == 2 and cpu.monitor_every == 8
-    assert not cpu.mining.active and cpu.split.train_every == 2
-    recipe = descriptor_train_config(demo_config(descriptor_preset="recipe", descriptor_epochs=5))
-    assert recipe.mining.active and recipe.train.epochs == 5
+    recipe = descriptor_train_config(demo_config())
+    assert recipe.mining.active and recipe.train.epochs == 5 and recipe.monitor_every == 8
+    assert recipe.split.train_every == 2 and recipe.loss.losses == "self"
+    assert descriptor_train_config(demo_config("quick")).train.epochs == 2
+    cpu = descriptor_train_config(demo_config(descriptor_preset="cpu", descriptor_epochs=2))
+    assert cpu.lr == 1e-4 and cpu.train.epochs == 2 and not cpu.mining.active
     with pytest.raises(ConfigError, match="descriptor_preset 'fast' is not one of"):
         demo_config(descriptor_preset="fast")

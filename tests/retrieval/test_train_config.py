@@ -22,7 +22,7 @@ def test_presets() -> None:
 def test_the_recipe_presets_differ_only_where_named() -> None:
     recipe = descriptor_config("recipe")
     assert recipe.mining.hard_negatives == 10 and recipe.mining.negative_radius_m == 7.0
-    assert recipe.augment.yaw_probability == 1.0 and recipe.augment.occlusion_probability > 0
+    assert recipe.augment.yaw_probability == 0.0 and recipe.augment.occlusion_probability > 0
     assert recipe.loss.losses == "self" and recipe.train.epochs == 5
     conlocgan = descriptor_config("conlocgan")
     assert conlocgan.loss.losses == "full" and conlocgan.loss.adversarial
