@@ -250,10 +250,11 @@ PLAIN_TRAJECTORIES: dict[str, Any] = {
 }
 
 #: Size presets. ``tiny``: tests (~105 scans a traversal, 3 map traversals, 5-7 places, 1 deg
-#: azimuth: 11.5k rays instead of the real 69k); ``small``: the demo (~575 scans a traversal,
-#: 5 map traversals, every query season driven twice for map maintenance's update and
-#: evaluation halves, ~40 cells of 40 m visited, 30-39 places with >= 20 map-season scans over
-#: seeds 0-9); ``full``: benchmarks (~1680 scans a traversal, ~105 places, the scale of seed
+#: azimuth: 11.5k rays instead of the real 69k); ``small``: the demo (~575 scans a map
+#: traversal, 5 map traversals, every query season driven twice for map maintenance's update
+#: and evaluation halves, on the hard-world trajectories (:data:`HARD_TRAJECTORIES`; the
+#: plain ones: ``sim_config("small", **PLAIN_TRAJECTORIES)``), ~40 cells of 40 m visited,
+#: 30-39 places with >= 20 map-season scans over seeds 0-9); ``full``: benchmarks (~1680 scans a traversal, ~105 places, the scale of seed
 #: 000's NCLT experiments).
 SIM_PRESETS: dict[str, dict[str, Any]] = {
     "tiny": {
@@ -263,7 +264,7 @@ SIM_PRESETS: dict[str, dict[str, Any]] = {
         "azimuth_step_deg": 1.0,
         "pedestrians_per_scan": 2.0,
     },
-    "small": {"query_traversals": 2},
+    "small": {"query_traversals": 2, **HARD_TRAJECTORIES},
     "full": {"grid_nodes": (12, 12), "route_length_m": 3800.0},
 }
 

@@ -7,7 +7,7 @@ import pytest
 
 from toolkit.core.errors import ConfigError
 from toolkit.sim import SEASONS, World, sim_config
-from toolkit.sim.config import MAP_SEASON
+from toolkit.sim.config import MAP_SEASON, PLAIN_TRAJECTORIES
 from toolkit.sim.variants import Variant, cut, draw_variants, has_variants, offset_polyline
 
 HARD = {
@@ -61,7 +61,9 @@ class TestDrawVariants:
             assert 0.6 - 1e-9 <= v.stop - v.start <= 0.9 + 1e-9 and 0 <= v.start < v.stop <= 1
 
     def test_the_plain_world_has_none(self) -> None:
-        assert not has_variants(sim_config("small")) and not has_variants(sim_config("tiny"))
+        assert not has_variants(sim_config("tiny"))
+        assert not has_variants(sim_config("small", **PLAIN_TRAJECTORIES))
+        assert has_variants(sim_config("small"))  # the demo's world is the hard one
         assert Variant().plain and not Variant(start=0.1).plain
 
 
