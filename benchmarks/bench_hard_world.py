@@ -163,10 +163,15 @@ def evaluate(stacks: Any, clfs: dict[float, Path], desc: Path, run: Path, every:
         turned = rotate_yaw(images, math.pi)  # the place as a reversed traversal sees it
         for p, clf in classifiers.items():
             cols = np.asarray(place_columns(clf.places, targets))
-            for tag, batch in (("", images), (" turned 180", turned)):
-                with torch.no_grad():
-                    top = clf.predict(batch).argmax(dim=1).numpy()
+            with torch.no_grad():
+                pdv = {tag: clf.predict(b) for tag, b in (("", images), (" turned 180", turned))}
+            for tag, probs in pdv.items():
+                top = probs.argmax(dim=1).numpy()
                 rec[f"classifier yaw {p:g}{tag}"] = (top == cols).astype(float).tolist()
+            # Both turns at test time (the mean PDV of the image and of it turned by 180 deg):
+            # the same for a query and for the query turned, so one column says both.
+            top = (pdv[""] + pdv[" turned 180"]).argmax(dim=1).numpy()
+            rec[f"classifier yaw {p:g} both turns"] = (top == cols).astype(float).tolist()
         out[qs.name] = rec
     return out
 

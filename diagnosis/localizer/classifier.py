@@ -8,6 +8,7 @@ local file (``weights=PATH``); nothing is ever downloaded.
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,7 +23,7 @@ from diagnosis.localizer.protocol import check_images
 from toolkit.core.config import check_fields, from_dict, param
 from toolkit.core.runfolder import file_digest
 from toolkit.image.places import PlaceTable
-from toolkit.learn.augment import AugmentConfig
+from toolkit.learn.augment import AugmentConfig, rotate_yaw
 from toolkit.learn.checkpoint import CheckpointError, load_checkpoint, load_weights_file
 from toolkit.learn.inputs import header_inputs, places_record
 from toolkit.learn.splits import SplitConfig
@@ -176,6 +177,9 @@ class ClassifierLocalizer:
         inputs: what its images must match (:mod:`toolkit.learn.inputs`; default: the shape and
             the place grid).
         source: what identifies it (default: a digest of the weights).
+        turns: average the PDV over the image turned by ``k * 360 / turns`` deg, ``k = 0 ..
+            turns - 1`` (test-time turns; 2: a traversal driven the other way is localized
+            too, issue 17; 1: off). Costs ``turns`` forward passes.
     """
 
     def __init__(
@@ -188,7 +192,11 @@ class ClassifierLocalizer:
         *,
         inputs: dict[str, Any] | None = None,
         source: dict[str, Any] | None = None,
+        turns: int = 1,
     ) -> None:
+        if turns < 1:
+            raise ValueError(f"turns must be >= 1, got {turns}")
+        self.turns = int(turns)
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         self.place_table = place_table
@@ -197,6 +205,8 @@ class ClassifierLocalizer:
         default = {"shape": list(self._input_shape), "places": places_record(place_table)}
         self.inputs: dict[str, Any] = inputs or default
         self.source: dict[str, Any] = source or {"weights": state_digest(self.model)}
+        if self.turns > 1:  # another localizer: caches keyed on the source must tell
+            self.source = {**self.source, "turns": self.turns}
 
     @property
     def places(self) -> np.ndarray:
@@ -216,8 +226,12 @@ class ClassifierLocalizer:
         return torch.cat(outs) if outs else torch.zeros(0, len(self.places))
 
     def predict(self, images: torch.Tensor) -> torch.Tensor:
-        """PDV ``[B, P]``: softmax of the logits."""
-        return torch.softmax(self.logits(images).float(), dim=1).cpu()
+        """PDV ``[B, P]``: softmax of the logits (the mean over ``turns`` turns)."""
+        pdv = torch.softmax(self.logits(images).float(), dim=1).cpu()
+        for k in range(1, self.turns):
+            turned = rotate_yaw(images, 2 * math.pi * k / self.turns)
+            pdv = pdv + torch.softmax(self.logits(turned).float(), dim=1).cpu()
+        return pdv / self.turns
 
     @torch.no_grad()
     def feature_maps(self, images: torch.Tensor) -> list[torch.Tensor]:
@@ -242,9 +256,9 @@ class ClassifierLocalizer:
         return [t.float().cpu() for t in out]
 
     @classmethod
-    def load(cls, path: str | Path, device: str = "auto") -> ClassifierLocalizer:
+    def load(cls, path: str | Path, device: str = "auto", turns: int = 1) -> ClassifierLocalizer:
         """Rebuild from a checkpoint written by training (``best.safetensors``); refuses one
-        of an unfinished or mixed run folder."""
+        of an unfinished or mixed run folder (``turns``: test-time turns, see the class)."""
         check_trained(path)
         states, header = load_checkpoint(path)
         if header.get("kind") != "classifier":
@@ -262,4 +276,5 @@ class ClassifierLocalizer:
             resolve_device(device),
             inputs={**header_inputs(header), "places": places_record(table)},
             source=source,
+            turns=turns,
         )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,7 @@ from diagnosis.localizer.classifier import (
 )
 from diagnosis.localizer.train_classifier import train_classifier
 from tests.fixtures.localizer import tiny
+from toolkit.learn.augment import rotate_yaw
 from toolkit.learn.checkpoint import CheckpointError, save_checkpoint
 
 
@@ -65,3 +67,23 @@ def test_predict_rejects_wrong_image_shape(stacks: Path, tmp_path: Path) -> None
     with pytest.raises(ValueError, match=r"expected images \[B, 1, 32, 32\], got \[2, 1, 16, 16\]"):
         localizer.predict(torch.zeros(2, 1, 16, 16))
     assert np.array_equal(localizer.places, np.arange(4))
+
+
+def test_two_turns_localize_a_reversed_view_as_the_forward_one(
+    stacks: Path, tmp_path: Path
+) -> None:
+    # A traversal driven the other way sees the place turned by 180 deg; with turns=2 the PDV
+    # is the mean over the image and its half turn, so both views get the same answer (a
+    # 180 deg turn of a square image maps pixel centres onto pixel centres: exact).
+    result = train_classifier(
+        stacks, tmp_path / "run", tiny(train={"epochs": 1, "batch_size": 16}), progress=False
+    )
+    one = ClassifierLocalizer.load(result.best_path, device="cpu")
+    two = ClassifierLocalizer.load(result.best_path, device="cpu", turns=2)
+    images = torch.rand(3, 1, 32, 32)
+    turned = rotate_yaw(images, math.pi)
+    torch.testing.assert_close(two.predict(images), two.predict(turned))
+    torch.testing.assert_close(two.predict(images), (one.predict(images) + one.predict(turned)) / 2)
+    assert two.source["turns"] == 2 and "turns" not in one.source
+    with pytest.raises(ValueError, match="turns must be >= 1"):
+        ClassifierLocalizer.load(result.best_path, device="cpu", turns=0)
