@@ -94,7 +94,8 @@ class DemoConfig:
         (25, 50, 75, 100), "study: mask sides [px] whose localizability is measured", ">= 1"
     )
     change_net_steps: int = param(
-        150, "learned evidence: change network steps on the map season (0, or a map season "
+        # seed 0 WI->SP: 50 steps scored as 150 (cell mAP 0.627 both) at a third of the time
+        50, "learned evidence: change network steps on the map season (0, or a map season "
         "driven once: no learned rows)", ">= 0",
     )  # fmt: skip
     fusion: FusionConfig = field(default_factory=FusionConfig)
