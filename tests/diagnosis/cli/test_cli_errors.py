@@ -134,6 +134,12 @@ ROWS: dict[str, tuple[list[str], list[str], tuple[list[str], str], list[str]]] =
         (["--added", "-1"], "--added must be an integer >= 0"),
         ["--format", "las"],
     ),
+    "train-change": (
+        ["{inp}", "--out", "{out}"],
+        ["--steps", "x"],
+        (["--margin", "nan"], "--margin must be"),
+        ["--backbone", "resnet"],
+    ),
 }
 KINDS = ("missing path", "wrong type", "out of range", "unknown choice")
 
