@@ -89,8 +89,13 @@ def unused_settings(config: DSLConfig) -> dict[str, str]:
         for name in ("evidence", "rank_fusion", "entropy_policy", "entropy_threshold"):
             unused[f"fusion.{name}"] = "evidence kind failure"
     if config.evidence.kind != "twin-features":
-        for name in ("level", "tolerance_m", "region", "twins"):
+        for name in ("level", "tolerance_m"):
             unused[f"evidence.{name}"] = "evidence kind twin-features"
+    if config.evidence.kind not in ("twin-features", "learned"):
+        for name in ("region", "twins"):
+            unused[f"evidence.{name}"] = "evidence kinds twin-features, learned"
+    if config.evidence.kind != "learned":
+        unused["evidence.model"] = "evidence kind learned"
     return unused
 
 

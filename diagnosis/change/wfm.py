@@ -67,8 +67,13 @@ def unused_settings(config: WFMConfig) -> dict[str, str]:
         for name in ("evidence", "rank_fusion", "entropy_policy", "entropy_threshold"):
             unused[f"fusion.{name}"] = "evidence kind failure"
     if kind != "twin-features":
-        for name in ("level", "tolerance_m", "region", "twins"):
+        for name in ("level", "tolerance_m"):
             unused[f"evidence.{name}"] = "evidence kind twin-features"
+    if kind not in ("twin-features", "learned"):
+        for name in ("region", "twins"):
+            unused[f"evidence.{name}"] = "evidence kinds twin-features, learned"
+    if kind != "learned":
+        unused["evidence.model"] = "evidence kind learned"
     return unused
 
 

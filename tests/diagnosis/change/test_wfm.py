@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from diagnosis.change.fusion import FusionConfig
-from diagnosis.change.wfm import WFMConfig, detect_wfm, wfm_windows
+from diagnosis.change.wfm import WFMConfig, detect_wfm, unused_settings, wfm_windows
 from diagnosis.evidence.registry import EvidenceConfig
 from tests.diagnosis.fakes import StaticFractionLocalizer, scene
 
@@ -84,3 +84,20 @@ def test_detect_wfm_refuses_a_window_larger_than_its_images() -> None:
 
     with pytest.raises(ConfigError, match="at most the image side, 16 px"):
         detect_wfm(None, torch.zeros(1, 1, 16, 16), np.zeros(1, int), WFMConfig(mask_side=17))  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("kind", "read", "not_read"),
+    [
+        ("twin-features", {"evidence.twins", "evidence.region", "evidence.tolerance_m"},
+         {"evidence.model"}),
+        ("learned", {"evidence.twins", "evidence.region", "evidence.model"},
+         {"evidence.tolerance_m", "evidence.level"}),
+        ("failure", set(), {"evidence.twins", "evidence.region", "evidence.model"}),
+    ],
+)  # fmt: skip
+def test_each_evidence_kind_reads_its_settings(kind: str, read: set, not_read: set) -> None:
+    """Regression: ``--wfm-evidence-twins`` with the learned kind (which compares that many
+    twins) was refused as unread, and ``--wfm-evidence-model`` with another kind ignored."""
+    unused = unused_settings(WFMConfig(evidence=EvidenceConfig(kind=kind)))
+    assert not read & set(unused) and not_read <= set(unused)
