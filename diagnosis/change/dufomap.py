@@ -227,6 +227,7 @@ def flag_share(points_level: np.ndarray, flags: np.ndarray, grid: BEVConfig) -> 
     cell = rows[inside] * grid.size + cols[inside]
     total = np.bincount(cell, minlength=grid.size**2)
     hit = np.bincount(cell, weights=flags[band][inside].astype(np.float64), minlength=grid.size**2)
+    hit = hit.astype(np.float64)  # bincount of no point at all is int64, even with weights
     share = np.divide(hit, total, out=np.zeros_like(hit), where=total > 0)
     return share.reshape(grid.size, grid.size).astype(np.float32)
 

@@ -130,6 +130,16 @@ def test_flag_share_and_spread_known_values() -> None:
     assert s[0, 3] == 0.0
 
 
+def test_flag_share_of_no_point_in_the_band_is_zero() -> None:
+    """Regression: a live scan with no point in the height band crashed the demo's SU->AU
+    (numpy's bincount of nothing is int64, even with float weights)."""
+    grid = BEVConfig(size=4, resolution_m=1.0)
+    high = np.array([[1.5, 1.5, 50.0]], dtype=np.float32)  # above every band
+    for pts in (high, high[:0]):
+        share = flag_share(pts, np.ones(len(pts), bool), grid)
+        assert share.dtype == np.float32 and not share.any()
+
+
 def test_level_frame_undoes_the_pose() -> None:
     yaw = 0.7
     pose = np.eye(4)
