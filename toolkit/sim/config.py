@@ -239,7 +239,7 @@ HARD_TRAJECTORIES: dict[str, Any] = {
     "lateral_offset_m": 2.4,
 }
 #: The trajectories before issue 17: every traversal drives the whole route forward on the
-#: road, within 1.5 m of its centre line (``sim_config("small", **PLAIN_TRAJECTORIES)``).
+#: road, within 1.5 m of its centre line (the ``small`` world's, the SimConfig defaults).
 PLAIN_TRAJECTORIES: dict[str, Any] = {
     "query_reverse": 0.0,
     "query_footpath": 0.0,
@@ -252,10 +252,13 @@ PLAIN_TRAJECTORIES: dict[str, Any] = {
 #: Size presets. ``tiny``: tests (~105 scans a traversal, 3 map traversals, 5-7 places, 1 deg
 #: azimuth: 11.5k rays instead of the real 69k); ``small``: the demo (~575 scans a map
 #: traversal, 5 map traversals, every query season driven twice for map maintenance's update
-#: and evaluation halves, on the hard-world trajectories (:data:`HARD_TRAJECTORIES`; the
-#: plain ones: ``sim_config("small", **PLAIN_TRAJECTORIES)``), ~40 cells of 40 m visited,
+#: and evaluation halves), ~40 cells of 40 m visited,
 #: 30-39 places with >= 20 map-season scans over seeds 0-9); ``full``: benchmarks (~1680 scans a traversal, ~105 places, the scale of seed
-#: 000's NCLT experiments).
+#: 000's NCLT experiments). ``small-hard``: ``small`` with the query seasons on the hard-world
+#: trajectories (:data:`HARD_TRAJECTORIES`). It is not the demo's default yet: measured on it
+#: (issue 17), the demo's classifier localizes 4-9% of the live images (it is heading-bound) and
+#: the descriptor 7-51% (not turn invariant), so every localizer-based stage downstream would
+#: diagnose a localizer that fails nearly everywhere.
 SIM_PRESETS: dict[str, dict[str, Any]] = {
     "tiny": {
         "grid_nodes": (5, 5),
@@ -264,7 +267,8 @@ SIM_PRESETS: dict[str, dict[str, Any]] = {
         "azimuth_step_deg": 1.0,
         "pedestrians_per_scan": 2.0,
     },
-    "small": {"query_traversals": 2, **HARD_TRAJECTORIES},
+    "small": {"query_traversals": 2},
+    "small-hard": {"query_traversals": 2, **HARD_TRAJECTORIES},
     "full": {"grid_nodes": (12, 12), "route_length_m": 3800.0},
 }
 

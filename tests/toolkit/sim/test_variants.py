@@ -63,7 +63,8 @@ class TestDrawVariants:
     def test_the_plain_world_has_none(self) -> None:
         assert not has_variants(sim_config("tiny"))
         assert not has_variants(sim_config("small", **PLAIN_TRAJECTORIES))
-        assert has_variants(sim_config("small"))  # the demo's world is the hard one
+        assert has_variants(sim_config("small-hard"))
+        assert sim_config("small") == sim_config("small", **PLAIN_TRAJECTORIES)  # the demo's
         assert Variant().plain and not Variant(start=0.1).plain
 
 
