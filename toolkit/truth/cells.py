@@ -74,6 +74,38 @@ class CellTruth:
     registration: Registration | None
     T_world_sensor: np.ndarray
 
+    @classmethod
+    def exact(
+        cls,
+        changed: np.ndarray,
+        heights: tuple[np.ndarray, np.ndarray],
+        occupied: tuple[np.ndarray, np.ndarray],
+        seen: tuple[np.ndarray, np.ndarray],
+        cell_m: float,
+        scan_index: int,
+        stamp: int,
+        pose: np.ndarray,
+    ) -> CellTruth:
+        """Truth known exactly (simulator ids, pasted objects): no rule, no registration.
+        ``heights``, ``occupied``, ``seen``: (live, map)."""
+        return cls(
+            changed=changed,
+            live_height=heights[0],
+            map_height=heights[1],
+            live_occupied=occupied[0],
+            map_occupied=occupied[1],
+            live_seen=seen[0],
+            map_seen=seen[1],
+            cell_m=cell_m,
+            source="exact",
+            th_percent=float("nan"),
+            tolerance_cells=0,
+            scan_index=scan_index,
+            stamp=stamp,
+            registration=None,
+            T_world_sensor=pose,
+        )
+
     @property
     def occupied(self) -> np.ndarray:
         """bool ``[G, G]``: cells holding a live or map point in the height band."""

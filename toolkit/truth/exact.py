@@ -62,20 +62,7 @@ def truth_exact(
     changed = cells_of(live, live_changed & in_band(live, grid), grid)
     changed |= cells_of(past, map_changed & in_band(past, grid), grid)
     everywhere = np.ones_like(changed)
-    return CellTruth(
-        changed=changed,
-        live_height=live_h,
-        map_height=map_h,
-        live_occupied=live_occ,
-        map_occupied=map_occ,
-        live_seen=everywhere,
-        map_seen=everywhere,
-        cell_m=grid.resolution_m,
-        source="exact",
-        th_percent=float("nan"),
-        tolerance_cells=0,
-        scan_index=scan_index,
-        stamp=live_scan.stamp,
-        registration=None,
-        T_world_sensor=pose,
-    )
+    return CellTruth.exact(
+        changed, (live_h, map_h), (live_occ, map_occ), (everywhere, everywhere),
+        grid.resolution_m, scan_index, live_scan.stamp, pose,
+    )  # fmt: skip

@@ -118,23 +118,10 @@ def truth_pasted(
     for o in level_o:
         map_seen |= seen_cells(map_pts, o[:2].astype(np.float64), grid, config.azimuth_bin_deg)
     changed &= live_seen | map_seen
-    return CellTruth(
-        changed=changed,
-        live_height=live_h,
-        map_height=map_h,
-        live_occupied=live_occ,
-        map_occupied=map_occ,
-        live_seen=live_seen,
-        map_seen=map_seen,
-        cell_m=grid.resolution_m,
-        source="exact",
-        th_percent=float("nan"),
-        tolerance_cells=0,
-        scan_index=scan_index,
-        stamp=live.stamp,
-        registration=None,
-        T_world_sensor=live.pose,
-    )
+    return CellTruth.exact(
+        changed, (live_h, map_h), (live_occ, map_occ), (live_seen, map_seen),
+        grid.resolution_m, scan_index, live.stamp, live.pose,
+    )  # fmt: skip
 
 
 def unobserved_changes(
