@@ -96,7 +96,10 @@ def test_unknown_preset_is_refused() -> None:
         (["--wfm-windows", "-3"], "--wfm-windows must be an integer >= 1"),
         (["--wfm-fusion-entropy-threshold", "nan"], "--wfm-fusion-entropy-threshold must be"),
         (["--live-every", "0"], "--live-every must be an integer >= 1"),
-        (["--dsl-budget", "0"], "--dsl-query-fraction / --dsl-budget must be a number in (0, 1] (got 0.0)"),
+        (
+            ["--dsl-budget", "0"],
+            "--dsl-query-fraction / --dsl-budget must be a number in (0, 1] (got 0.0)",
+        ),
         (["--budget", "1.5"], "argument --budget: must be a finite number in (0, 1] (got 1.5)"),
         (["--strategy", "BEST"], "--strategy must be one of FULL, RANDOM, RANK>1, RANK>AVG"),
     ],
