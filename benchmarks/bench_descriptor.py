@@ -120,7 +120,7 @@ def main() -> int:
     parser.add_argument("--json", help="also write the hits and intervals here")
     args = parser.parse_args()
     if args.stacks:
-        from diagnosis.localizer.season_table import print_table, season_table
+        from diagnosis.localizer.season_table import render_table, season_table
 
         table = season_table(
             args.stacks,
@@ -130,7 +130,7 @@ def main() -> int:
             baselines=not args.no_baselines,
             json_path=args.json,
         )
-        print_table(table)
+        print(render_table(table))
         return 0
     with tempfile.TemporaryDirectory() as tmp:
         stack = place_pattern_stack(

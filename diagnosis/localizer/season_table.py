@@ -110,8 +110,10 @@ def season_table(
     return table
 
 
-def print_table(table: dict[str, Any]) -> None:
-    """One line per yaw and query set: recall@1 (%) [95% interval] of each method."""
+def render_table(table: dict[str, Any]) -> str:
+    """One line per yaw and query set: recall@1 (%) [95% interval] of each method (the caller
+    prints it: library code does not talk to the terminal)."""
+    lines = []
     for yaw, sets in table.items():
         for name, methods in sets.items():
             cells = "  ".join(
@@ -119,4 +121,5 @@ def print_table(table: dict[str, Any]) -> None:
                 f"{r['recall']['high']:.1f}] (n={len(r['hits'])})"
                 for m, r in methods.items()
             )
-            print(f"yaw {yaw:>4} deg  {name:<22} {cells}")
+            lines.append(f"yaw {yaw:>4} deg  {name:<22} {cells}")
+    return "\n".join(lines)

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from diagnosis.localizer.season_table import print_table, season_table
+from diagnosis.localizer.season_table import render_table, season_table
 
 
 @pytest.fixture(scope="module")
@@ -46,5 +46,5 @@ def test_every_set_and_method_with_intervals_and_yaws(
     for name in sets:
         assert table["180"][name]["Scan Context"]["hits"] == sets[name]["Scan Context"]["hits"]
     assert len(cache) == 8 and (tmp_path / "t.json").exists()
-    print_table(table)
+    print(render_table(table))
     assert "Scan Context" in capsys.readouterr().out
