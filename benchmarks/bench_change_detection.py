@@ -27,7 +27,7 @@ from diagnosis.change.detect import LiveConfig, live_indices
 from diagnosis.change.dsl import STRATEGIES, DSLConfig, run_dsl
 from diagnosis.change.fusion import FusionConfig, region_means
 from diagnosis.change.wfm import WFMConfig, wfm_windows
-from diagnosis.demo import DemoConfig, keyed, multimap_record
+from diagnosis.demo import DemoConfig, descriptor_train_config, keyed, multimap_record
 from diagnosis.evidence.baselines import baseline_maps
 from diagnosis.evidence.engine import QueryResults
 from diagnosis.evidence.learn_change import ChangeNetConfig, train_change_net
@@ -38,7 +38,7 @@ from diagnosis.localizer.maps import classifier_for_session, index_for_session, 
 from diagnosis.localizer.train_classifier import train_classifier
 from diagnosis.score.protocol import ProtocolConfig, baselines_for, render_protocol, score_maps
 from diagnosis.score.scoring import point_scores, truths_for
-from retrieval.train import descriptor_config, train_descriptor
+from retrieval.train import train_descriptor
 from toolkit.core.config import from_dict, replace, to_dict
 from toolkit.core.io import read_json, write_json
 from toolkit.image.masks import check_mode, roi_layout
@@ -79,7 +79,7 @@ VARIANTS: dict[str, WFMConfig] = {
 
 def prepare(work: Path, seed: int, size: str = "small") -> dict[str, Any]:
     """World, stacks and per-pair localizers with the demo's settings (cached in ``work``)."""
-    demo = DemoConfig(seed=seed, size=size)
+    demo = DemoConfig(seed=seed, size=size, device="cpu")
     data = work / "data"
     simulate(data, size, seed, progress=False)
     stacks = preprocess(data, progress=False)
@@ -88,11 +88,7 @@ def prepare(work: Path, seed: int, size: str = "small") -> dict[str, Any]:
     clf_cfg = replace(base, train=train, split=replace(base.split, train_every=demo.train_every))
     runs = work / "runs"
     clf = train_classifier(stacks, keyed(runs, "classifier", clf_cfg), clf_cfg, resume=True)
-    desc_cfg = descriptor_config(
-        "cpu",
-        train={"epochs": demo.descriptor_epochs, "seed": seed, "device": "cpu"},
-        split={"train_every": demo.train_every},
-    )
+    desc_cfg = descriptor_train_config(demo)  # the demo's recipe (issue 17), on the CPU
     desc = train_descriptor(stacks, keyed(runs, "descriptor", desc_cfg), desc_cfg, resume=True)
     localizers = {}
     for spec in demo.pairs:
