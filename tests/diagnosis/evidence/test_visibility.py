@@ -1,0 +1,130 @@
+"""Seen-through evidence: hand-made BEV images with known answers, properties, and the fused
+evidence on the tiny world."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from diagnosis.evidence.visibility import removed_evidence, seen_free, twin_seen_free
+
+RES = 0.6
+N = 64  # image side: the sensor at the corner of pixels (31, 31) and (32, 32)
+
+
+def image(*boxes: tuple[int, int, int, int]) -> torch.Tensor:
+    """A ``[1, 1, N, N]`` BEV image occupied in the boxes (row0, row1, col0, col1)."""
+    out = torch.zeros(1, 1, N, N)
+    for r0, r1, c0, c1 in boxes:
+        out[0, 0, r0:r1, c0:c1] = 0.5
+    return out
+
+
+WALL = (4, 6, 16, 48)  # 26-27 rows ahead of the sensor, across every ray through BOX
+BOX = (14, 17, 30, 34)  # an object 15-17 rows ahead, in front of the wall
+NEAR = (24, 26, 26, 38)  # a nearer obstacle on the same rays
+BOX_CELLS = (slice(14, 17), slice(30, 34))
+
+
+def removed(live: torch.Tensor, twin: torch.Tensor, **cast: float) -> torch.Tensor:
+    return removed_evidence(live, twin[:, None], RES, **cast)[0]  # type: ignore[arg-type]
+
+
+def test_a_box_gone_in_front_of_a_wall_is_flagged_removed() -> None:
+    # the twin shows the wall and the box; the live sensor sees the wall through where it stood
+    flags = removed(image(WALL), image(WALL, BOX))
+    assert bool((flags[BOX_CELLS] == 1).all())
+    assert flags.sum() == 12  # exactly the box's 3 x 4 pixels: the wall is in both
+
+
+def test_a_box_hidden_behind_a_nearer_live_obstacle_is_not_flagged() -> None:
+    flags = removed(image(WALL, NEAR), image(WALL, BOX))
+    assert flags[BOX_CELLS].sum() == 0
+    assert flags.sum() == 0
+
+
+def test_rays_that_hit_nothing_say_nothing() -> None:
+    # no wall: the live rays through the box's pixels returned nothing in the band
+    assert removed(image(), image(BOX)).sum() == 0
+    # unless such a ray is trusted to have passed (reach_m): 17 rows * 0.6 m < 12 m
+    assert removed(image(), image(BOX), reach_m=12.0)[BOX_CELLS].sum() == 12
+
+
+def test_free_space_stops_a_margin_before_the_hit() -> None:
+    free = seen_free(image(WALL), RES, margin_m=0.0)[0]
+    # column 32 (just right of the sensor): rows 6..27 are before the wall (rows 4-5); the
+    # pixels next to the sensor span sectors with no hit (sideways), so they are unknown
+    assert bool(free[6:28, 32].all()) and not bool(free[:6, 32].any())
+    # pixel centre 6.5 px from the hit at 6.0 (a 0.5 px gap): free with no margin, not at 0.6 m
+    assert bool(free[6, 32]) and not bool(seen_free(image(WALL), RES, margin_m=0.6)[0, 6, 32])
+    # behind the sensor there is nothing: unknown
+    assert not bool(free[40:, 32].any())
+
+
+def test_an_obstacle_leaves_no_gap_between_sectors() -> None:
+    # a single-pixel post shadows the wall behind it at every sector count
+    for sectors in (90, 360, 1440):
+        free = seen_free(image(WALL, (20, 21, 31, 32)), RES, sectors=sectors)[0]
+        assert not bool(free[8:20, 31].any()), sectors
+
+
+def test_twin_free_space_is_its_own_sensors_warped() -> None:
+    twin = image(WALL)
+    pose = np.eye(4)[None]
+    same = twin_seen_free(twin, pose, pose, RES)
+    assert torch.equal(same, seen_free(twin, RES))
+    # the twin's sensor 3 m (5 px) behind the live one: in the live frame what it saw lies
+    # 5 rows nearer the live sensor (live row i shows twin row i - 5)
+    back = pose.copy()
+    back[0, 0, 3] = -3.0
+    moved = twin_seen_free(twin, back, pose, RES)[0]
+    own = seen_free(twin, RES)[0]
+    assert own.any() and torch.equal(moved[7:, 20:44], own[2 : N - 5, 20:44])
+
+
+def test_bad_inputs_are_clear_errors() -> None:
+    with pytest.raises(ValueError, match=r"\[B, C, H, W\]"):
+        seen_free(torch.zeros(4, 4), RES)
+    with pytest.raises(ValueError, match="sectors >= 4"):
+        seen_free(image(), RES, sectors=2)
+    with pytest.raises(ValueError, match="twins"):
+        removed_evidence(image(), image(), RES)
+
+
+boxes = st.lists(
+    st.tuples(st.integers(0, N - 1), st.integers(1, 6), st.integers(0, N - 1), st.integers(1, 6)),
+    max_size=6,
+)
+
+
+def _image(spec: list[tuple[int, int, int, int]]) -> torch.Tensor:
+    return image(*[(r, r + h, c, c + w) for r, h, c, w in spec])
+
+
+@settings(max_examples=25, deadline=None)
+@given(boxes, st.floats(0.0, 3.0), st.floats(0.0, 3.0))
+def test_seen_free_is_never_occupied_and_shrinks_with_the_margin(
+    spec: list[tuple[int, int, int, int]], a: float, b: float
+) -> None:
+    img = _image(spec)
+    small, large = sorted((a, b))
+    free_small = seen_free(img, RES, margin_m=small)
+    free_large = seen_free(img, RES, margin_m=large)
+    assert not bool((free_small & (img.amax(1) > 0)).any())
+    assert not bool((free_large & ~free_small).any())  # flags are monotone in the margin
+
+
+@settings(max_examples=25, deadline=None)
+@given(boxes)
+def test_free_space_ends_before_what_the_sensor_hit(spec: list[tuple[int, int, int, int]]) -> None:
+    img = _image(spec)
+    free = seen_free(img, RES)[0]
+    if not (img > 0).any():
+        assert not bool(free.any())  # nothing hit: nothing known
+        return
+    centre = torch.arange(N) + 0.5 - N / 2
+    rng = torch.hypot(centre[:, None], centre[None, :])
+    assert not bool((free & (rng >= rng[img[0, 0] > 0].max())).any())
