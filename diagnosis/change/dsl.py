@@ -92,7 +92,7 @@ def unused_settings(config: DSLConfig) -> dict[str, str]:
         for name in ("level", "tolerance_m"):
             unused[f"evidence.{name}"] = "evidence kind twin-features"
     if config.evidence.kind not in ("twin-features", "learned"):
-        for name in ("region", "twins"):
+        for name in ("region", "twins", "seen_through", "seen_reach_m"):
             unused[f"evidence.{name}"] = "evidence kinds twin-features, learned"
     if config.evidence.kind != "learned":
         unused["evidence.model"] = "evidence kind learned"

@@ -70,7 +70,7 @@ def unused_settings(config: WFMConfig) -> dict[str, str]:
         for name in ("level", "tolerance_m"):
             unused[f"evidence.{name}"] = "evidence kind twin-features"
     if kind not in ("twin-features", "learned"):
-        for name in ("region", "twins"):
+        for name in ("region", "twins", "seen_through", "seen_reach_m"):
             unused[f"evidence.{name}"] = "evidence kinds twin-features, learned"
     if kind != "learned":
         unused["evidence.model"] = "evidence kind learned"

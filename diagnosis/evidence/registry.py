@@ -26,6 +26,11 @@ function from the same inputs to per-pixel maps and per-window values (higher = 
   (:mod:`diagnosis.evidence.learn_change`; weights file ``model``), with the same ``twins``
   and ``region`` (features matched within the network's own training tolerance).
 
+Both twin-features and learned take ``seen_through`` (issues 18/19): a weight times the share
+of the map twins occupied where the live sensor saw free space (2D ray casting on the live
+image, :mod:`diagnosis.evidence.visibility`) is added to the feature distance, so a removed
+object the live rays passed through outranks empty space the sensor never reached.
+
 Only the twin kinds (and ``learned``) can find removed objects (a live image shows them as empty space); their
 map twin is the localizer's own map data (classifier: its training images; retrieval: its
 database), never a separately built background model.
@@ -75,6 +80,19 @@ class EvidenceConfig:
         "",
         "learned: the change network's weights file (change.safetensors, trained on the map "
         "season by diagnosis.evidence.learn_change.train_change_net)",
+    )
+    seen_through: float = param(
+        0.0,
+        "twin-features, learned: weight of the seen-through evidence added to the feature "
+        "distance, the share of map twins occupied where the live sensor saw free space (a "
+        "removed object; 0 = off; diagnosis.evidence.visibility)",
+        ">= 0",
+    )
+    seen_reach_m: float = param(
+        0.0,
+        "twin-features, learned, with seen_through: how far a live ray with no hit in the "
+        "height band is trusted to have passed [m] (0 = such a ray says nothing)",
+        ">= 0",
     )
 
     def __post_init__(self) -> None:
@@ -234,6 +252,13 @@ def twin_distance(
         [feature_distance(a, features(views[:, k]), tolerance) for k in range(config.twins)]
     ).amin(0)  # what any of the map's views shows is no change
     maps = F.interpolate(d[:, None], size=(h, w), mode="bilinear", align_corners=False)[:, 0]
+    if config.seen_through > 0:  # what the live sensor saw through where the map stood
+        from diagnosis.evidence.visibility import fuse_seen_through, removed_evidence
+
+        removed = removed_evidence(
+            x.images, views[:, : config.twins], x.resolution_m, reach_m=config.seen_reach_m
+        )
+        maps = fuse_seen_through(maps, removed, config.seen_through)
     if config.region == "all":
         return Evidence(maps.float(), region_means(maps, x.windows, x.mode), None)
     occupied = ((x.images.amax(1) > 0) | (views[:, : config.twins].amax(dim=(1, 2)) > 0)).float()

@@ -33,6 +33,12 @@ import torch
 
 __all__ = ["fuse_seen_through", "removed_evidence", "seen_free", "twin_seen_free"]
 
+#: ray-casting settings chosen on seed 0 (small plain world, WI->SP, removed-object cell mAP
+#: of the seen-through map alone: 360 / 720 / 1440 sectors 0.097 / 0.103 / 0.108 at a 0.6 m
+#: margin; margins 0.3 / 0.6 / 1.2 m 0.103 / 0.108 / 0.105 at 1440 sectors)
+SECTORS = 1440
+MARGIN_M = 0.6
+
 
 def _polar(h: int, w: int, origin: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Range [px] ``[B, H, W]`` and azimuth [rad] of every pixel centre about ``origin``
@@ -58,8 +64,8 @@ def _spans(rng: torch.Tensor, az: torch.Tensor, sectors: int) -> tuple[torch.Ten
 def seen_free(
     images: torch.Tensor,
     resolution_m: float,
-    sectors: int = 720,
-    margin_m: float = 0.6,
+    sectors: int = SECTORS,
+    margin_m: float = MARGIN_M,
     reach_m: float = 0.0,
     origin: torch.Tensor | None = None,
 ) -> torch.Tensor:
@@ -130,8 +136,8 @@ def removed_evidence(
     images: torch.Tensor,
     twins: torch.Tensor,
     resolution_m: float,
-    sectors: int = 720,
-    margin_m: float = 0.6,
+    sectors: int = SECTORS,
+    margin_m: float = MARGIN_M,
     reach_m: float = 0.0,
 ) -> torch.Tensor:
     """float32 ``[B, H, W]`` in ``[0, 1]``: where the live images ``[B, C, H, W]`` saw free

@@ -3,6 +3,8 @@ evidence on the tiny world."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -128,3 +130,59 @@ def test_free_space_ends_before_what_the_sensor_hit(spec: list[tuple[int, int, i
     centre = torch.arange(N) + 0.5 - N / 2
     rng = torch.hypot(centre[:, None], centre[None, :])
     assert not bool((free & (rng >= rng[img[0, 0] > 0].max())).any())
+
+
+def test_the_evidence_kinds_add_the_seen_through_map() -> None:
+    from diagnosis.change.fusion import FusionConfig
+    from diagnosis.evidence.registry import EvidenceConfig, EvidenceInputs, gather_evidence
+    from tests.diagnosis.fakes import StaticFractionLocalizer
+
+    live, twin = image(WALL), image(WALL, BOX)
+    windows = torch.tensor([[[0, 0, N, N], [10, 26, 20, 36]]])
+    x = EvidenceInputs(
+        StaticFractionLocalizer(shape=(1, N, N)), live, torch.zeros(1, dtype=torch.long),
+        windows, "keep", twin[:, None], RES,
+    )  # fmt: skip
+    plain = gather_evidence(x, EvidenceConfig(twins=1), FusionConfig())
+    fused = gather_evidence(x, EvidenceConfig(twins=1, seen_through=4.0), FusionConfig())
+    assert torch.allclose(fused.maps, plain.maps + 4.0 * removed(live, twin))
+    assert bool(fused.values[0, 1] > plain.values[0, 1])  # the window over the box
+
+
+def test_seen_through_finds_removed_objects_on_the_tiny_world(tiny_stacks: Path) -> None:
+    """The default evidence through an untrained network, alone and with the seen-through map:
+    removed-object cell AP above the feature evidence alone and above random."""
+    from diagnosis.change.detect import LiveConfig, live_indices
+    from diagnosis.change.fusion import FusionConfig
+    from diagnosis.change.wfm import WFMConfig, wfm_windows
+    from diagnosis.evidence.registry import EvidenceConfig, EvidenceInputs, gather_evidence
+    from diagnosis.evidence.twin import stack_twins
+    from diagnosis.localizer.classifier import ClassifierConfig, ClassifierLocalizer, build_model
+    from diagnosis.score.scoring import truths_for
+    from toolkit.image.preprocess import open_stacks
+    from toolkit.score.metrics import cell_level
+
+    stacks = open_stacks(tiny_stacks)
+    map_s = stacks.map_session
+    live_s = next(s for s in sorted(stacks.stacks) if s != map_s)
+    live = stacks.stacks[live_s]
+    ids = live_indices(live, LiveConfig(every=4, max_images=12))
+    truths = truths_for(stacks, map_s, live_s, ids, "exact", progress=False)
+    images = torch.from_numpy(live.float_images(ids))
+    twins = stack_twins(images, live.poses[ids], stacks.stacks[map_s], 5)
+    torch.manual_seed(0)
+    net = build_model(ClassifierConfig(), images.shape[1], len(stacks.places))
+    loc = ClassifierLocalizer(net, stacks.places, tuple(images.shape[1:]))
+    h, w = images.shape[-2:]
+    x = EvidenceInputs(
+        loc, images, torch.as_tensor(live.places[ids]), wfm_windows(WFMConfig(), ids, h, w),
+        "keep", twins.views, live.bev.resolution_m,
+    )  # fmt: skip
+    scores = {}
+    for weight in (0.0, 4.0):
+        config = EvidenceConfig(seen_through=weight, seen_reach_m=40.0)
+        maps = gather_evidence(x, config, FusionConfig()).maps.numpy()
+        scores[weight] = cell_level(maps, truths, cells="occupied", side="removed")
+    assert scores[4.0].images_scored >= 3
+    assert scores[4.0].mean_ap > 1.5 * scores[0.0].mean_ap
+    assert scores[4.0].mean_ap > 3 * scores[4.0].mean_positive_rate
