@@ -55,14 +55,22 @@ class DescriptorConfig:
     norm: Literal["group", "batch"] = param(
         "group", "normalisation in G and D (group: identical 1- and N-process CPU training)"
     )
-    pooling: Literal["gem", "grid", "ring"] = param(
+    pooling: Literal["gem", "grid", "ring", "azimuth", "fft"] = param(
         "gem",
-        "global pooling: gem (translation invariant), grid (keeps coarse layout) or ring "
-        "(GeM per ring about the sensor: turn invariant, keeps distance)",
+        "global pooling: gem (translation invariant), grid (keeps coarse layout), ring "
+        "(GeM per ring about the sensor: turn invariant, keeps distance); polar backbone: "
+        "azimuth (GeM along azimuth per ring) or fft (|DFT| along azimuth per ring)",
     )
     rings: int = param(2, "ring pooling: rings of feature cells about the sensor", ">= 1")
     gem_p: float = param(3.0, "initial GeM exponent (learned)", "> 0")
     grid: int = param(2, "grid pooling: cells per side", ">= 1")
+    polar_rings: int = param(
+        32, "polar backbone: rings of the polar BEV (inscribed circle)", ">= 8"
+    )
+    polar_sectors: int = param(
+        96, "polar backbone: sectors of the polar BEV (multiple of 4)", ">= 4"
+    )
+    polar_frequencies: int = param(4, "fft pooling: lowest azimuth frequencies kept", ">= 1")
     disc_blocks: tuple[int, ...] = param(
         (4, 3, 2, 1), "residual blocks of psi_1..psi_n and psi_{n+1} (seed 002 IV-C)", ">= 1"
     )
@@ -87,6 +95,13 @@ class DescriptorConfig:
             )
         if self.gem_p < 1.0:
             raise ValueError(f"gem_p must be >= 1, got {self.gem_p}")
+        if (self.backbone == "polar") != (
+            self.pooling in ("azimuth", "fft")
+        ) and self.pooling != "gem":
+            raise ValueError(
+                f"pooling {self.pooling!r} does not fit backbone {self.backbone!r}: the polar "
+                "backbone pools with gem, azimuth or fft, and only it with azimuth or fft"
+            )
 
 
 def norm_layer(kind: str, channels: int) -> nn.Module:
@@ -222,7 +237,21 @@ BACKBONES: dict[str, Callable[[int, DescriptorConfig], Backbone]] = {
     "small": lambda c, cfg: SmallBackbone(c, cfg.width, cfg.norm),
     "resnet18": lambda c, cfg: ResNet18Backbone(c, cfg.norm),
     "vgg16": lambda c, cfg: VGG16Backbone(c, cfg.norm),
+    "polar": lambda c, cfg: _polar_backbone(c, cfg),
 }
+
+
+def _polar_backbone(in_channels: int, cfg: DescriptorConfig) -> Backbone:
+    """The yaw-invariant design (:mod:`retrieval.polar`, which builds on this module)."""
+    from retrieval.polar import PolarBackbone
+
+    return PolarBackbone(
+        in_channels,
+        cfg.width,
+        cfg.polar_rings,
+        cfg.polar_sectors,
+        lambda c: norm_layer(cfg.norm, c),
+    )
 
 
 class Descriptor(nn.Module):
@@ -242,6 +271,17 @@ class Descriptor(nn.Module):
         elif config.pooling == "ring":
             self.pool = RingGeM(config.rings, config.gem_p)
             pooled = c * config.rings
+        elif config.pooling in ("azimuth", "fft"):  # over the polar backbone's sector axis
+            from retrieval.polar import AzimuthFFT, AzimuthGeM, PolarBackbone
+
+            assert isinstance(self.backbone, PolarBackbone)  # DescriptorConfig checks it
+            rings = self.backbone.out_rings
+            self.pool = (
+                AzimuthGeM(config.gem_p)
+                if config.pooling == "azimuth"
+                else AzimuthFFT(config.polar_frequencies)
+            )
+            pooled = c * rings * (1 if config.pooling == "azimuth" else config.polar_frequencies)
         else:
             self.pool = nn.Sequential(nn.AdaptiveAvgPool2d(config.grid), nn.Flatten())
             pooled = c * config.grid**2

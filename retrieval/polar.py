@@ -135,13 +135,30 @@ def to_cartesian(
 def circular_conv_block(
     c_in: int, c_out: int, stride: tuple[int, int], norm: nn.Module
 ) -> nn.Sequential:
-    """3 x 3 conv (circular padding along azimuth, zeros along the radius) + norm + ReLU."""
-    return nn.Sequential(
+    """3 x 3 conv (circular padding along azimuth, zeros along the radius) + norm + ReLU.
+
+    Along azimuth a stride of 2 is a blur-pool (Zhang 2019, "Making convolutional networks
+    shift-invariant again"): the conv at stride 1, then a ``[1, 2, 1] / 4`` circular blur and
+    every 2nd column, so a turn by a part of the stride moves the features smoothly instead
+    of aliasing them (measured on an untrained network: see tests/retrieval/test_polar.py).
+    """
+    if stride[1] not in (1, 2):
+        raise ValueError(f"azimuth stride must be 1 or 2, got {stride[1]}")
+    layers = [
         CircularPad(),
-        nn.Conv2d(c_in, c_out, 3, stride=stride, padding=(1, 0), bias=False),
+        nn.Conv2d(c_in, c_out, 3, stride=(stride[0], 1), padding=(1, 0), bias=False),
         norm,
         nn.ReLU(inplace=True),
-    )
+    ]
+    return nn.Sequential(*layers, AzimuthBlurPool()) if stride[1] == 2 else nn.Sequential(*layers)
+
+
+class AzimuthBlurPool(nn.Module):
+    """``[1, 2, 1] / 4`` circular blur along the sector (last) axis, then every 2nd column
+    (column ``j'`` of the output is centred on input column ``2 j'``)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (0.25 * torch.roll(x, 1, 3) + 0.5 * x + 0.25 * torch.roll(x, -1, 3))[..., ::2]
 
 
 class CircularPad(nn.Module):

@@ -94,12 +94,18 @@ RECIPE: dict[str, Any] = {
     "augment": {"occlusion_probability": 0.5},
 }
 
+#: The yaw-invariant design (issue 17, :mod:`retrieval.polar`): a polar BEV, a CNN with
+#: circular padding along azimuth, GeM along azimuth per ring; trained with the recipe (no yaw
+#: augmentation: a turn is a shift of the polar grid, which the pooling forgets).
+POLAR_MODEL: dict[str, Any] = {"backbone": "polar", "pooling": "azimuth", "width": 16}
+
 #: Named presets (nested overrides of the defaults). ``paper``: seed 002's choices (VGG16, the
 #: raw-cosine ratio anchored on originals only, every other sample a negative, loss weights
 #: 0.1, d_lambda 0.5 m); ``self`` / ``self+desc``: the loss ablations; ``cpu``: the default network at
 #: 5x the paper's learning rate, which converges in the few epochs a CPU affords (on the tiny
 #: world 1e-3 collapsed every descriptor onto one direction within two steps); ``recipe``,
-#: ``long``: the recipe above; ``conlocgan``: the recipe with seed 002's three losses.
+#: ``long``: the recipe above; ``conlocgan``: the recipe with seed 002's three losses;
+#: ``polar``: the recipe with the yaw-invariant polar design.
 PRESETS: dict[str, dict[str, Any]] = {
     "default": {},
     "cpu": {"lr": 1e-4, "lr_step_epochs": 10},
@@ -119,6 +125,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "recipe": RECIPE,
     "long": _merge(RECIPE, {"train": {"epochs": 15}, "lr_step_epochs": 8}),
     "conlocgan": _merge(RECIPE, {"loss": {"losses": "full"}}),
+    "polar": _merge(RECIPE, {"model": POLAR_MODEL}),
 }
 
 
