@@ -151,7 +151,7 @@ def stack_clouds(
     if session.name != stack.session:
         raise DatasetError(f"session {session.name} is not the source of stack {stack.path}")
     for i in np.asarray(items, dtype=np.int64):
-        scan = session[int(stack.scan_index[i])]
+        scan = session.read(int(stack.scan_index[i]), labels=False)
         yield level_points(scan.points, scan.pose) if level else scan.points
 
 

@@ -251,10 +251,12 @@ def refine_poses(
     for item, db_pos in zip(picks, nn[:, 0]):
         if db_pos < 0:
             continue
-        live = live_session[int(qs.stack.scan_index[item])]
+        live = live_session.read(int(qs.stack.scan_index[item]), labels=False)
         name = db.session_names[int(db.sessions[db_pos])]
         map_stack = stacks.stacks[name]
-        ref = sessions[name][int(map_stack.scan_index[int(db.image_index[db_pos])])]
+        ref = sessions[name].read(
+            int(map_stack.scan_index[int(db.image_index[db_pos])]), labels=False
+        )
         coarse = ref.pose
         # The coarse pose is metres off, not arbitrary: multi-scale ICP from it, no global
         # search (FPFH + RANSAC costs seconds per scan and rarely helps from this close).

@@ -195,6 +195,11 @@ class Session:
         return yaw_of(self.poses)
 
     def __getitem__(self, index: int) -> Scan:
+        return self.read(index)
+
+    def read(self, index: int, labels: bool = True) -> Scan:
+        """Scan ``index``; ``labels=False`` leaves its per-point object ids unread (``None``):
+        a second file per scan that only truth needs, not images or registration."""
         if not -len(self) <= index < len(self):
             raise IndexError(f"scan {index} out of range for {self!r}")
         index = index % len(self)
@@ -205,23 +210,24 @@ class Session:
             raise
         except (OSError, ValueError) as exc:
             raise ScanError(path, str(exc)) from exc
-        labels = self._load_labels(path) if self._load_labels is not None else None
-        if labels is not None and len(labels) != len(points):
-            raise ScanError(path, f"{len(labels)} object ids for {len(points)} points")
+        ids = self._load_labels(path) if labels and self._load_labels is not None else None
+        if ids is not None and len(ids) != len(points):
+            raise ScanError(path, f"{len(ids)} object ids for {len(points)} points")
         return Scan(
             points=points,
             pose=self.poses[index],
             stamp=int(self.stamps[index]),
             session=self.name,
-            labels=labels,
+            labels=ids,
             path=path,
         )
 
-    def iter_indexed(self) -> Iterator[tuple[int, Scan]]:
-        """``(index, scan)`` for every readable scan; bad scans are logged and skipped."""
+    def iter_indexed(self, labels: bool = True) -> Iterator[tuple[int, Scan]]:
+        """``(index, scan)`` for every readable scan (object ids read unless ``labels`` is
+        False); bad scans are logged and skipped."""
         for i in range(len(self)):
             try:
-                scan = self[i]
+                scan = self.read(i, labels)
             except ScanError as exc:
                 if self.strict:
                     raise

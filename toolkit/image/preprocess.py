@@ -90,7 +90,7 @@ def estimate_height_offset(session: Session, samples: int = 8) -> float:
     levels = []
     for i in picks:
         try:
-            xyz = session[int(i)].xyz
+            xyz = session.read(int(i), labels=False).xyz
         except ScanError:  # a bad scan is skipped by the stack too; it must not stop this
             continue
         r = np.hypot(xyz[:, 0], xyz[:, 1])

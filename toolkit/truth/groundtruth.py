@@ -104,7 +104,7 @@ def local_map(
     ``centre`` ``[3]``."""
     chunks = []
     for i in indices:
-        world = map_session[int(i)].world_xyz().astype(np.float64)
+        world = map_session.read(int(i), labels=False).world_xyz().astype(np.float64)
         chunks.append(world[np.hypot(world[:, 0] - centre[0], world[:, 1] - centre[1]) <= radius_m])
     return chunks
 
