@@ -74,7 +74,13 @@ VARIANTS: dict[str, WFMConfig] = {
     "twin-features-l1": WFMConfig(evidence=EvidenceConfig(level=1)),
     "twin-features-tol0": WFMConfig(evidence=EvidenceConfig(tolerance_m=0.0)),
     "twin-features-all": WFMConfig(evidence=EvidenceConfig(region="all")),
+    # issues 18/19: + 4 x the seen-through removed evidence, rays with no hit trusted to 40 m
+    # (weight and reach chosen on seed 0 WI->SP; diagnosis.evidence.visibility)
+    "twin-features-seen": WFMConfig(evidence=EvidenceConfig(seen_through=4.0, seen_reach_m=40.0)),
 }
+
+#: variants the DUFOMap peer rows are paired with besides the default evidence
+PEER_VARIANTS = ("twin-features", "twin-features-seen")
 
 
 def prepare(work: Path, seed: int, size: str = "small") -> dict[str, Any]:
@@ -170,8 +176,9 @@ def run_pair(
                     for side in (("live", "twin") if wfm.evidence.needs_twin else ("live",))
                 }
             ev = gather_evidence(x, wfm.evidence, wfm.fusion)
-            if variant == "twin-features":  # the default evidence: the peers' reference
-                DEFAULT_MAPS[(map_s, live_s, name)] = ev.maps.numpy()
+            if variant in PEER_VARIANTS:  # the default evidence (and fused): peers' references
+                ref = name if variant == "twin-features" else f"{name} {variant}"
+                DEFAULT_MAPS[(map_s, live_s, ref)] = ev.maps.numpy()
             fig = score_maps(
                 ev.maps.numpy(), truths, base, values=ev.values.numpy(),
                 windows=windows.numpy(), mode=mode, config=cfg,
@@ -197,6 +204,8 @@ def run_pair(
             train_on = stacks.stacks[stacks.map_session]
             out[name].update(learned_rows(work, map_s, name, train_on, x, truths, base, cfg,
                                           learned, refs))  # fmt: skip
+            for variant in learned:  # the peers' references too (one network for both localizers)
+                DEFAULT_MAPS[(map_s, live_s, variant)] = LEARNED_MAPS[(map_s, name, variant)]
         if dsl:
             out[name]["dsl"] = dsl_table(folder, name, loc, images, live.places[ids],
                                          twins.views, res, truths, base, cfg)  # fmt: skip
@@ -273,6 +282,21 @@ LEARNED: dict[str, dict[str, Any]] = {
     "learned-head": {"backbone": "head"},
 }
 
+#: learned evidence fused with the seen-through evidence (issues 18/19): variant -> (the
+#: LEARNED network it reads, its EvidenceConfig settings); no network of its own
+LEARNED_FUSED: dict[str, tuple[str, dict[str, Any]]] = {
+    "learned-seen": ("learned", {"seen_through": 4.0, "seen_reach_m": 40.0}),
+}
+
+
+#: (map, localizer, learned variant) -> its maps of the pair (filled by learned_rows)
+LEARNED_MAPS: dict[tuple[str, str, str], np.ndarray] = {}
+
+
+def learned_net(variant: str) -> tuple[str, dict[str, Any]]:
+    """The LEARNED network variant a learned row reads, and its evidence settings."""
+    return LEARNED_FUSED.get(variant, (variant, {}))
+
 
 def learned_rows(
     work: Path, map_s: str, name: str, mstack: Any, x: EvidenceInputs, truths: list,
@@ -284,14 +308,16 @@ def learned_rows(
     as a ratio with its paired interval."""
     out: dict[str, Any] = {}
     for variant in variants:
-        net = from_dict(ChangeNetConfig, LEARNED[variant])
+        trained, settings = learned_net(variant)
+        net = from_dict(ChangeNetConfig, LEARNED[trained])
         head = net.backbone == "head"
-        folder = work / "nets" / variant / mstack.session / (f"{name}-{map_s}" if head else "any")
+        folder = work / "nets" / trained / mstack.session / (f"{name}-{map_s}" if head else "any")
         start = time.perf_counter()
         model = train_change_net(mstack, net, folder, localizer=x.localizer if head else None)
         took = time.perf_counter() - start
-        ev = gather_evidence(x, EvidenceConfig(kind="learned", model=str(model)), FusionConfig())
-        maps = ev.maps.numpy()
+        evidence = EvidenceConfig(kind="learned", model=str(model), **settings)
+        ev = gather_evidence(x, evidence, FusionConfig())
+        maps = LEARNED_MAPS[(map_s, name, variant)] = ev.maps.numpy()
         fig = score_maps(maps, truths, base, values=ev.values.numpy(),
                          windows=x.windows.numpy(), config=cfg)  # fmt: skip
         mine = cell_level(maps, truths, cells="occupied").ap
@@ -381,7 +407,7 @@ def main() -> None:
                     help="evidence variants scored (default: all)")  # fmt: skip
     ap.add_argument("--no-dsl", action="store_true", help="skip the relevance-feedback table")
     ap.add_argument("--summary", type=Path, help="only print the table of this results.json")
-    ap.add_argument("--learned", nargs="*", default=[], choices=sorted(LEARNED),
+    ap.add_argument("--learned", nargs="*", default=[], choices=sorted({*LEARNED, *LEARNED_FUSED}),
                     help="also the learned evidence variants (issue 19), trained per map season")  # fmt: skip
     ap.add_argument("--peers", nargs="*", default=[], metavar="SETTING",
                     help="also DUFOMap at these diagnosis.change.dufomap.DUFOMAP_PRESETS "
@@ -397,7 +423,9 @@ def main() -> None:
     results: dict[str, Any] = {
         "seed": args.seed,
         "variants": {k: to_dict(VARIANTS[k]) for k in args.variants},
-        "learned": {k: to_dict(from_dict(ChangeNetConfig, LEARNED[k])) for k in args.learned},
+        "learned": {
+            k: to_dict(from_dict(ChangeNetConfig, LEARNED[learned_net(k)[0]])) for k in args.learned
+        },
     }
     variants = {k: VARIANTS[k] for k in VARIANTS if k in args.variants}
     for (map_s, live_s), locs in prep["localizers"].items():
