@@ -41,7 +41,8 @@ from diagnosis.change.fusion import region_means
 from diagnosis.change.wfm import WFMConfig, wfm_windows
 from diagnosis.demo import keyed
 from diagnosis.evidence.baselines import baseline_maps
-from diagnosis.evidence.registry import EvidenceInputs, gather_evidence
+from diagnosis.evidence.learn_change import ChangeNetConfig, train_change_net
+from diagnosis.evidence.registry import EvidenceConfig, EvidenceInputs, gather_evidence
 from diagnosis.evidence.twin import stack_twins, twin_difference
 from diagnosis.localizer.classifier import ClassifierConfig, ClassifierLocalizer, build_model
 from diagnosis.localizer.maps import load_localizer
@@ -53,7 +54,7 @@ from toolkit.core.io import write_json
 from toolkit.datasets import open_session
 from toolkit.image.places import PlaceConfig
 from toolkit.image.preprocess import PreprocessConfig, preprocess
-from toolkit.image.stacks import level_points
+from toolkit.image.stacks import ImageStack, level_points
 from toolkit.learn.training import TrainConfig
 from toolkit.score.bootstrap import format_interval, ratio_of_means
 from toolkit.score.metrics import cell_level
@@ -74,15 +75,39 @@ SETS: dict[str, tuple[str, str, str, list[int], list[int]]] = {
     "balm consecutive": (BALM, "pcd", "scans", list(range(3, 15, 2)), list(range(4, 15, 2))),
     "balm revisit": (BALM, "pcd", "scans", [18, 19, 20], [24, 25, 26]),
 }
-METHODS = ("default (sim)", "untrained", "twin pixels", "dufomap")
+METHODS = (
+    "default (sim)", "untrained", "learned (sim)", "learned (own map)", "twin pixels", "dufomap"
+)  # fmt: skip
+LEARNED = ("learned (sim)", "learned (own map)")
 TWINS = 3  # map views compared (the map halves hold 3-6 scans)
+
+
+def sim_world(work: Path) -> Any:
+    """The tiny synthetic world, seed 0, preprocessed (cached in ``work``)."""
+    data = work / "sim-world"
+    simulate(data, "tiny", 0, progress=False)
+    return preprocess(data, progress=False)
+
+
+def sim_change_net(work: Path, steps: int) -> Path:
+    """A change network trained on the tiny world's map season (its five traversals: the
+    cross-traversal pull), the world the sim classifier is trained on (cached in ``work``)."""
+    stacks = sim_world(work)
+    cfg = ChangeNetConfig(steps=steps)
+    return train_change_net(stacks.stacks[stacks.map_session], cfg, work / "change-net-sim")
+
+
+def own_change_net(mstack: ImageStack, out: Path, steps: int) -> Path:
+    """A change network trained on the real map session alone (the trial's ``map``: one
+    traversal, so ``pairs="self"``: the partner of an anchor is the anchor itself, each side
+    with its own seasonal nuisance, objects cut from the other map images pasted in and the
+    anchor's own cut out). The live session and the pasted truth are never read."""
+    return train_change_net(mstack, ChangeNetConfig(pairs="self", steps=steps), out)
 
 
 def sim_classifier(work: Path, epochs: int) -> Path:
     """A small classifier trained on the tiny synthetic world, seed 0 (cached in ``work``)."""
-    data = work / "sim-world"
-    simulate(data, "tiny", 0, progress=False)
-    stacks = preprocess(data, progress=False)
+    stacks = sim_world(work)
     base = ClassifierConfig()
     cfg = replace(base, train=TrainConfig(epochs=epochs, seed=0, device="cpu"))
     run = train_classifier(stacks, keyed(work / "runs", "classifier", cfg), cfg, resume=True)
@@ -109,8 +134,9 @@ def ground_offset(fmt: str, root: Path, session: str, indices: list[int]) -> flo
 
 
 def run_trial(
-    name: str, trial: int, work: Path, sim: ClassifierLocalizer, untrained: ClassifierLocalizer
-) -> dict[str, Any]:
+    name: str, trial: int, work: Path, sim: ClassifierLocalizer, untrained: ClassifierLocalizer,
+    sim_net: Path, own_steps: int,
+) -> dict[str, Any]:  # fmt: skip
     """Paste, preprocess, truth, every method's maps for one trial of one set."""
     folder, fmt, session, m_idx, l_idx = SETS[name]
     here = work / name.replace(" ", "-") / f"trial{trial}"
@@ -135,13 +161,23 @@ def run_trial(
     maps: dict[str, np.ndarray] = {}
     values: dict[str, np.ndarray] = {}
     seconds: dict[str, float] = {}
-    for method, loc in (("default (sim)", sim), ("untrained", untrained)):
+    t0 = time.perf_counter()
+    own_net = own_change_net(mstack, here / "change-net", own_steps)
+    train_s = time.perf_counter() - t0
+    evidence = replace(wfm.evidence, twins=twins.views.shape[1])
+    learned = replace(evidence, kind="learned")
+    runs: list[tuple[str, ClassifierLocalizer, EvidenceConfig]] = [
+        ("default (sim)", sim, evidence), ("untrained", untrained, evidence),
+        ("learned (sim)", sim, replace(learned, model=str(sim_net))),
+        ("learned (own map)", sim, replace(learned, model=str(own_net))),
+    ]  # fmt: skip
+    for method, loc, ev_cfg in runs:
         t0 = time.perf_counter()
         x = EvidenceInputs(
             loc, images, torch.zeros(len(ids), dtype=torch.long), windows, "keep", twins.views,
             live.bev.resolution_m,
         )  # fmt: skip
-        ev = gather_evidence(x, replace(wfm.evidence, twins=twins.views.shape[1]), wfm.fusion)
+        ev = gather_evidence(x, ev_cfg, wfm.fusion)
         maps[method], values[method] = ev.maps.numpy(), ev.values.numpy()
         seconds[method] = (time.perf_counter() - t0) / len(ids)
     raw = torch.stack(
@@ -163,6 +199,7 @@ def run_trial(
         "windows": windows.numpy(),
         "baselines": baseline_maps(images),
         "seconds": seconds,
+        "own_net_train_s": train_s,
         "changed_cells": [int(t.changed.sum()) for t in truths],
     }
 
@@ -192,17 +229,26 @@ def score_set(trials: list[dict[str, Any]], cfg: ProtocolConfig) -> dict[str, An
         out[method] = fig
         aps[method] = cell_level(maps, truths, cells="occupied").ap
         print(render_protocol(f"  {method}", fig), flush=True)
+    for method in METHODS:  # cell mAP over the untrained network's, paired over images
+        out[method]["x_untrained"] = ratio_of_means(
+            aps[method], aps["untrained"], resamples=cfg.resamples, seed=cfg.seed
+        ).to_dict()
     out["default_over_dufomap"] = ratio_of_means(
         aps["default (sim)"], aps["dufomap"], resamples=cfg.resamples, seed=cfg.seed
     ).to_dict()
+    out["learned_over_dufomap"] = {
+        m: ratio_of_means(aps[m], aps["dufomap"], resamples=cfg.resamples, seed=cfg.seed).to_dict()
+        for m in LEARNED
+    }
+    out["own_net_train_s"] = float(np.mean([r["own_net_train_s"] for r in trials]))
     return out
 
 
 def table(results: dict[str, Any]) -> str:
     rows = [
         "| scans | method | images | cell mAP | x random | x best baseline | added x baseline "
-        "| removed x baseline | region x baseline | s / image |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| removed x baseline | region x baseline | x untrained | s / image |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, per in results["sets"].items():
         for method in METHODS:
@@ -214,12 +260,14 @@ def table(results: dict[str, Any]) -> str:
                 f"| {name} | {method} | {per['images']} | {c['all']['map']:.3f} "
                 f"| {format_interval(c['all']['x_random'])} | {format_interval(c['all']['x_baseline'])} "
                 f"| {format_interval(c['added']['x_baseline'])} | {format_interval(c['removed']['x_baseline'])} "
-                f"| {region} | {f['seconds_per_image']:.2f} |"
+                f"| {region} | {format_interval(f['x_untrained'])} | {f['seconds_per_image']:.2f} |"
             )
+        duf = {"default": per["default_over_dufomap"], **per.get("learned_over_dufomap", {})}
         rows.append(
-            f"| {name} | default / dufomap | | | {format_interval(per['default_over_dufomap'])} "
-            f"| best baseline: {per['default (sim)']['cell']['all']['baseline']} "
-            f"(mAP {per['default (sim)']['cell']['all']['baseline_map']:.3f}) | | | | |"
+            f"| {name} | over dufomap | | | "
+            + "; ".join(f"{m}: {format_interval(v)}" for m, v in duf.items())
+            + f" | best baseline: {per['default (sim)']['cell']['all']['baseline']} "
+            f"(mAP {per['default (sim)']['cell']['all']['baseline_map']:.3f}) | | | | | |"
         )
     return "\n".join(rows)
 
@@ -231,6 +279,10 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("runs/bench-real-changes"))
     ap.add_argument("--classifier", type=Path, help="a classifier checkpoint trained on the sim")
     ap.add_argument("--epochs", type=int, default=4, help="sim classifier epochs (tiny world)")
+    ap.add_argument("--sim-net-steps", type=int, default=150,
+                    help="steps of the change network trained on the tiny world's map season")  # fmt: skip
+    ap.add_argument("--own-net-steps", type=int, default=50,
+                    help="steps of the change network trained on each real map session")  # fmt: skip
     ap.add_argument("--resamples", type=int, default=1000)
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(message)s")
@@ -241,18 +293,27 @@ def main() -> None:
     if missing:
         print(f"skipped: {missing}: their scans are not under {DATA}")
         return
-    torch.set_num_threads(2)
+    torch.set_num_threads(min(2, torch.get_num_threads()))  # OMP_NUM_THREADS=1 keeps one
     ckpt = args.classifier or sim_classifier(args.work, args.epochs)
+    t0 = time.perf_counter()
+    sim_net = sim_change_net(args.work, args.sim_net_steps)
+    print(f"sim change net: {time.perf_counter() - t0:.0f} s", flush=True)
     sim, _ = load_localizer("classifier", ckpt, device="cpu")
     assert isinstance(sim, ClassifierLocalizer)
     torch.manual_seed(0)
     net = build_model(ClassifierConfig(), 1, len(sim.places))
     untrained = ClassifierLocalizer(net, sim.place_table, (1, 128, 128))
     cfg = ProtocolConfig(resamples=args.resamples)
-    results: dict[str, Any] = {"trials": args.trials, "classifier": str(ckpt), "sets": {}}
+    results: dict[str, Any] = {
+        "trials": args.trials, "classifier": str(ckpt), "sim_change_net": str(sim_net),
+        "own_net_steps": args.own_net_steps, "sets": {},
+    }  # fmt: skip
     for name in args.sets:
         t0 = time.perf_counter()
-        trials = [run_trial(name, t, args.work, sim, untrained) for t in args.trials]
+        trials = [
+            run_trial(name, t, args.work, sim, untrained, sim_net, args.own_net_steps)
+            for t in args.trials
+        ]
         print(f"{name}: {len(args.trials)} trials, {time.perf_counter() - t0:.0f} s; changed cells per image "
               f"{np.mean([c for r in trials for c in r['changed_cells']]):.0f}", flush=True)  # fmt: skip
         results["sets"][name] = score_set(trials, cfg)
