@@ -27,11 +27,19 @@ evidence kinds (``EvidenceConfig.seen_through``, :func:`fuse_seen_through`).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
-__all__ = ["fuse_seen_through", "removed_evidence", "seen_free", "twin_seen_free"]
+if TYPE_CHECKING:
+    from diagnosis.evidence.twin import Twins
+    from toolkit.image.stacks import ImageStack
+
+__all__ = [
+    "added_evidence", "fuse_seen_through", "removed_evidence", "seen_free", "stack_twins_free",
+    "twin_seen_free",
+]  # fmt: skip
 
 #: ray-casting settings chosen on seed 0 (small plain world, WI->SP, removed-object cell mAP
 #: of the seen-through map alone: 360 / 720 / 1440 sectors 0.097 / 0.103 / 0.108 at a 0.6 m
@@ -130,6 +138,32 @@ def twin_seen_free(
     free = seen_free(map_images, resolution_m, **cast)  # type: ignore[arg-type]
     warped = warp_to_live(free[:, None].float(), map_poses, live_poses, resolution_m)
     return warped[:, 0] > 0.5
+
+
+def stack_twins_free(
+    twins: Twins, map_stack: ImageStack, live_poses: np.ndarray, **cast: float
+) -> torch.Tensor:
+    """bool ``[B, K, H, W]``: what each of the ``K`` map twins' own sensors saw free
+    (:func:`twin_seen_free` on the twin images of ``map_stack`` at ``twins.map_ids``), in the
+    frames of ``live_poses [B, 4, 4]``."""
+    if map_stack.bev is None:
+        raise ValueError(f"{map_stack.path}: not a BEV stack; its images have no free space")
+    out = []
+    for k in range(twins.map_ids.shape[1]):
+        ids = twins.map_ids[:, k]
+        raw = torch.from_numpy(np.asarray(map_stack.images[ids])).float()
+        poses = np.asarray(map_stack.poses)[ids]
+        out.append(twin_seen_free(raw, poses, live_poses, map_stack.bev.resolution_m, **cast))
+    return torch.stack(out, 1)
+
+
+def added_evidence(images: torch.Tensor, twin_free: torch.Tensor) -> torch.Tensor:
+    """float32 ``[B, H, W]`` in ``[0, 1]``: where the live images ``[B, C, H, W]`` are
+    occupied, the share of the map twins whose own sensor saw the pixel free (``twin_free``
+    bool ``[B, K, H, W]``, :func:`stack_twins_free`): an object added since the map."""
+    if twin_free.ndim != 4 or twin_free.shape[0] != images.shape[0]:
+        raise ValueError(f"twin free space {list(twin_free.shape)} must be [B, K, H, W]")
+    return (twin_free.float().mean(1) * (images.amax(1) > 0)).float()
 
 
 def removed_evidence(

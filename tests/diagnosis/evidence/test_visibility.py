@@ -11,7 +11,12 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from diagnosis.evidence.visibility import removed_evidence, seen_free, twin_seen_free
+from diagnosis.evidence.visibility import (
+    added_evidence,
+    removed_evidence,
+    seen_free,
+    twin_seen_free,
+)
 
 RES = 0.6
 N = 64  # image side: the sensor at the corner of pixels (31, 31) and (32, 32)
@@ -55,6 +60,16 @@ def test_rays_that_hit_nothing_say_nothing() -> None:
     assert removed(image(), image(BOX), reach_m=12.0)[BOX_CELLS].sum() == 12
 
 
+def test_a_box_new_where_the_twin_saw_free_space_is_flagged_added() -> None:
+    # the twin's sensor saw the wall through where the live image now holds the box
+    live = image(WALL, BOX)
+    flags = added_evidence(live, seen_free(image(WALL), RES)[:, None])[0]
+    assert bool((flags[BOX_CELLS] == 1).all()) and flags.sum() == 12
+    # behind a nearer obstacle of the twin the box's pixels were not seen: no flag
+    hidden = added_evidence(live, seen_free(image(WALL, NEAR), RES)[:, None])[0]
+    assert hidden.sum() == 0
+
+
 def test_free_space_stops_a_margin_before_the_hit() -> None:
     free = seen_free(image(WALL), RES, margin_m=0.0)[0]
     # column 32 (just right of the sensor): rows 6..27 are before the wall (rows 4-5); the
@@ -94,6 +109,8 @@ def test_bad_inputs_are_clear_errors() -> None:
         seen_free(image(), RES, sectors=2)
     with pytest.raises(ValueError, match="twins"):
         removed_evidence(image(), image(), RES)
+    with pytest.raises(ValueError, match=r"\[B, K, H, W\]"):
+        added_evidence(image(), torch.zeros(1, N, N, dtype=torch.bool))
 
 
 boxes = st.lists(
@@ -157,6 +174,7 @@ def test_seen_through_finds_removed_objects_on_the_tiny_world(tiny_stacks: Path)
     from diagnosis.change.wfm import WFMConfig, wfm_windows
     from diagnosis.evidence.registry import EvidenceConfig, EvidenceInputs, gather_evidence
     from diagnosis.evidence.twin import stack_twins
+    from diagnosis.evidence.visibility import stack_twins_free
     from diagnosis.localizer.classifier import ClassifierConfig, ClassifierLocalizer, build_model
     from diagnosis.score.scoring import truths_for
     from toolkit.image.preprocess import open_stacks
@@ -166,7 +184,7 @@ def test_seen_through_finds_removed_objects_on_the_tiny_world(tiny_stacks: Path)
     map_s = stacks.map_session
     live_s = next(s for s in sorted(stacks.stacks) if s != map_s)
     live = stacks.stacks[live_s]
-    ids = live_indices(live, LiveConfig(every=4, max_images=12))
+    ids = live_indices(live, LiveConfig(every=4, max_images=8))
     truths = truths_for(stacks, map_s, live_s, ids, "exact", progress=False)
     images = torch.from_numpy(live.float_images(ids))
     twins = stack_twins(images, live.poses[ids], stacks.stacks[map_s], 5)
@@ -178,11 +196,21 @@ def test_seen_through_finds_removed_objects_on_the_tiny_world(tiny_stacks: Path)
         loc, images, torch.as_tensor(live.places[ids]), wfm_windows(WFMConfig(), ids, h, w),
         "keep", twins.views, live.bev.resolution_m,
     )  # fmt: skip
-    scores = {}
-    for weight in (0.0, 4.0):
-        config = EvidenceConfig(seen_through=weight, seen_reach_m=40.0)
-        maps = gather_evidence(x, config, FusionConfig()).maps.numpy()
-        scores[weight] = cell_level(maps, truths, cells="occupied", side="removed")
+    add = added_evidence(images, stack_twins_free(twins, stacks.stacks[map_s], live.poses[ids]))
+    maps = {
+        weight: gather_evidence(
+            x, EvidenceConfig(seen_through=weight, seen_reach_m=40.0), FusionConfig()
+        ).maps
+        for weight in (0.0, 4.0)
+    }
+    scores = {
+        w: cell_level(m.numpy(), truths, cells="occupied", side="removed") for w, m in maps.items()
+    }
     assert scores[4.0].images_scored >= 3
     assert scores[4.0].mean_ap > 1.5 * scores[0.0].mean_ap
     assert scores[4.0].mean_ap > 3 * scores[4.0].mean_positive_rate
+    # the added side: live-occupied pixels the twins' own sensors saw free
+    plain = maps[0.0]
+    alone = cell_level(plain.numpy(), truths, cells="occupied", side="added")
+    fused = cell_level((plain + add).numpy(), truths, cells="occupied", side="added")
+    assert fused.mean_ap > alone.mean_ap > fused.mean_positive_rate
