@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from diagnosis.change.dufomap import dufomap_changes
+from diagnosis.change.dufomap import DufomapConfig, dufomap_changes
 from diagnosis.change.fusion import region_means
 from diagnosis.change.wfm import WFMConfig, wfm_windows
 from diagnosis.demo import keyed
@@ -80,6 +80,9 @@ METHODS = (
 )  # fmt: skip
 LEARNED = ("learned (sim)", "learned (own map)")
 TWINS = 3  # map views compared (the map halves hold 3-6 scans)
+#: the peer integrates every scan: its default (every 12th, chosen on the simulator's 10 Hz
+#: sessions) would integrate only the first of these 3-6 scan sessions
+DUFOMAP = DufomapConfig(map_every=1, live_every=1)
 
 
 def sim_world(work: Path) -> Any:
@@ -188,7 +191,7 @@ def run_trial(
     t0 = time.perf_counter()
     duf = dufomap_changes(
         open_session(fmt, pasted, "map"), open_session(fmt, pasted, "live"),
-        live.scan_index[ids], live.bev,
+        live.scan_index[ids], live.bev, config=DUFOMAP,
     )  # fmt: skip
     maps["dufomap"] = duf.maps
     seconds["dufomap"] = (time.perf_counter() - t0) / len(ids)
