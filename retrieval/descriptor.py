@@ -17,7 +17,10 @@ because it is translation invariant (our traversals sit up to +-1.5 m apart late
 training shifts images by a few pixels) and a masked-out region does not own fixed descriptor
 slots, so a masked query of an unchanged region still lands near its place; a layout-keeping
 ``grid`` pooling (``grid x grid`` average cells, flattened) and ``ring`` (GeM per ring about
-the sensor, :mod:`retrieval.pooling`) are the named alternatives.
+the sensor, :mod:`retrieval.pooling`) are the named alternatives. The ``polar`` backbone
+(:mod:`retrieval.polar`) is yaw invariant by construction: a polar BEV, a CNN with circular
+padding along azimuth, pooled along azimuth (``azimuth`` GeM per ring or ``fft`` magnitudes);
+its taps are warped back to the Cartesian image frame.
 
 Normalisation: GroupNorm by default (batch independent, so 1- and N-process CPU training give
 the same weights; SyncBatchNorm does not run on CPU); ``batch`` is an option for GPUs.
