@@ -166,13 +166,20 @@ class SmallBackbone(Backbone):
         return [self.stem(x)]
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        x = self.stem(x)
-        taps = []
-        for i, stage in enumerate(self.stages):
-            x = stage(x)
-            if i < 3:
-                taps.append(x)
-        return x, taps
+        return stem_and_stages(self.stem, self.stages, x)
+
+
+def stem_and_stages(
+    stem: nn.Module, stages: nn.ModuleList, x: torch.Tensor
+) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """``stem`` then each of ``stages``: the last output and the first three stages' (taps)."""
+    x = stem(x)
+    taps = []
+    for i, stage in enumerate(stages):
+        x = stage(x)
+        if i < 3:
+            taps.append(x)
+    return x, taps
 
 
 class ResNet18Backbone(Backbone):

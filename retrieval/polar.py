@@ -41,7 +41,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from retrieval.descriptor import Backbone
+from retrieval.descriptor import Backbone, stem_and_stages
+from retrieval.pooling import GeM
 
 #: Stride (rings, sectors) of the stem and each stage of :class:`PolarBackbone`; the azimuth
 #: stride is 4 in all (a turn by a multiple of 4 sectors shifts the final features exactly),
@@ -219,13 +220,7 @@ class PolarBackbone(Backbone):
         """The CNN on a polar image ``[B, C, rings, sectors]``: the final features and the taps,
         in the polar frame (taps at ring/sector strides (2, 1), (4, 2), (8, 4)); a circular
         shift of the input by 4 sectors shifts them by 4, 2, 1 and 1 (the test checks it)."""
-        x = self.stem(polar)
-        taps = []
-        for i, stage in enumerate(self.stages):
-            x = stage(x)
-            if i < 3:
-                taps.append(x)
-        return x, taps
+        return stem_and_stages(self.stem, self.stages, polar)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
         h, w = x.shape[2:]
@@ -238,14 +233,9 @@ class PolarBackbone(Backbone):
         return features, taps
 
 
-class AzimuthGeM(nn.Module):
+class AzimuthGeM(GeM):
     """GeM along azimuth per ring: polar ``[B, C, R, S] -> [B, C * R]`` (invariant to a
     circular shift of the sector axis)."""
-
-    def __init__(self, p: float = 3.0, eps: float = 1e-6) -> None:
-        super().__init__()
-        self.p = nn.Parameter(torch.tensor(float(p)))
-        self.eps = eps
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         p = self.p.clamp(min=1.0)
