@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from diagnosis.change.dufomap import DufomapConfig, dufomap_changes
+from diagnosis.change.dufomap import DUFOMAP_PRESETS, dufomap_changes
 from diagnosis.change.fusion import region_means
 from diagnosis.change.wfm import WFMConfig, wfm_windows
 from diagnosis.demo import keyed
@@ -80,9 +80,12 @@ METHODS = (
 )  # fmt: skip
 LEARNED = ("learned (sim)", "learned (own map)")
 TWINS = 3  # map views compared (the map halves hold 3-6 scans)
-#: the peer integrates every scan: its default (every 12th, chosen on the simulator's 10 Hz
-#: sessions) would integrate only the first of these 3-6 scan sessions
-DUFOMAP = DufomapConfig(map_every=1, live_every=1)
+#: the peer at its ``fine`` preset (0.2 m voxels) integrating every scan: its default (every
+#: 12th, chosen on the simulator's 10 Hz sessions) integrates only the first of these 3-6 scan
+#: sessions, and its 0.3 m voxels lose the added objects on the revisit pair (trials 0-3, cell
+#: mAP KITTI / BALM consecutive / revisit: default 0.692 / 0.197 / 0.202, every scan 0.720 /
+#: 0.472 / 0.202, fine with every scan 0.722 / 0.433 / 0.814, paper 0.681 / 0.430 / 0.715)
+DUFOMAP = replace(DUFOMAP_PRESETS["fine"], map_every=1, live_every=1)
 
 
 def sim_world(work: Path) -> Any:
