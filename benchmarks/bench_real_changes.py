@@ -1,4 +1,4 @@
-"""Change detection on real scans with pasted change truth (issue 18).
+"""Change detection on real scans with pasted change truth (issues 18 and 19).
 
 On the real posed scans in ``shared/data`` (KITTI 09 consecutive frames with their poses;
 BALM's consecutive frames and its revisit pair), each trial pastes real objects with
@@ -8,21 +8,32 @@ sessions (``cpu`` preset), and scores against the pasted exact truth:
 - ``default (sim)``: the default evidence (the localizer's features of the live image against
   its map twins) through a small classifier trained on the *synthetic* world (sim-to-real:
   trained here on the tiny world, seed 0, unless ``--classifier``);
-- ``untrained``: the same evidence through an untrained network of the same architecture;
+- ``untrained``: the same evidence through an untrained network of the same architecture (the
+  reference every row's ``x untrained`` is over, paired over images);
+- ``learned (sim)``: the learned change evidence (issue 19) through a change network trained
+  on the tiny world's map season (its five traversals: the cross-traversal pull);
+- ``learned (own map)``: the same through a change network trained on the trial's real map
+  session alone (one traversal, so ``pairs="self"``: each anchor is its own partner, each side
+  with its own seasonal nuisance, objects cut from the other map images pasted in and the
+  anchor's own cut out; the live session and the pasted truth are never read);
+- ``learned (untrained)``: the change network at its initial weights (what its training adds);
 - ``twin pixels``: the map twins compared as raw pixels (no network);
-- ``dufomap``: the ray-casting peer (both sessions' scans integrated with their poses);
+- ``dufomap``: the ray-casting peer (both sessions' scans integrated with their poses, every
+  scan, 0.2 m voxels: its ``fine`` preset);
 
 each beside random and the best no-localizer baseline (occupancy, sparsity, range, nearness
 of the live image), with paired-bootstrap 95% intervals over the live images of all trials,
-and the default over DUFOMap. Work (the sim classifier, pasted folders) is kept in ``--work``.
+and the default and learned rows over DUFOMap. Work (the sim classifier and change networks,
+pasted folders, the own-map networks) is kept in ``--work``.
 
     python benchmarks/bench_real_changes.py                 # trials 0-3 (seen in development)
     python benchmarks/bench_real_changes.py --trials 4 5 6 7  # held out
 
-On the 2-vCPU project machine (shared): about 5 minutes for the three sets of four trials,
-plus about 2 minutes the first time for the tiny world and its classifier (small CNN, 4
-epochs, best validation top-1 0.947 at epoch 2). Live images of a set: KITTI 3 a trial,
-BALM consecutive 6, BALM revisit 3.
+On the 2-vCPU project machine (shared with other jobs): about 1-1.5 minutes a set of four
+trials (each trial's own-map change network, 50 steps, 10-15 s of it), so 4-5 minutes for
+the three sets, plus about 3 minutes the first time for the tiny world, its classifier (small
+CNN, 4 epochs) and its change network (150 steps, about 45 s). Live images of a set: KITTI 3 a
+trial, BALM consecutive 6, BALM revisit 3.
 """
 
 from __future__ import annotations
@@ -76,9 +87,10 @@ SETS: dict[str, tuple[str, str, str, list[int], list[int]]] = {
     "balm revisit": (BALM, "pcd", "scans", [18, 19, 20], [24, 25, 26]),
 }
 METHODS = (
-    "default (sim)", "untrained", "learned (sim)", "learned (own map)", "twin pixels", "dufomap"
+    "default (sim)", "untrained", "learned (sim)", "learned (own map)", "learned (untrained)",
+    "twin pixels", "dufomap",
 )  # fmt: skip
-LEARNED = ("learned (sim)", "learned (own map)")
+LEARNED = ("learned (sim)", "learned (own map)", "learned (untrained)")
 TWINS = 3  # map views compared (the map halves hold 3-6 scans)
 #: the peer at its ``fine`` preset (0.2 m voxels) integrating every scan: its default (every
 #: 12th, chosen on the simulator's 10 Hz sessions) integrates only the first of these 3-6 scan
@@ -101,6 +113,14 @@ def sim_change_net(work: Path, steps: int) -> Path:
     stacks = sim_world(work)
     cfg = ChangeNetConfig(steps=steps)
     return train_change_net(stacks.stacks[stacks.map_session], cfg, work / "change-net-sim")
+
+
+def untrained_change_net(work: Path) -> Path:
+    """The change network's architecture at its initial weights (seed 0; one step at a
+    learning rate of 1e-9), the reference of what training the change network adds."""
+    stacks = sim_world(work)
+    cfg = ChangeNetConfig(pairs="self", steps=1, lr=1e-9)
+    return train_change_net(stacks.stacks[stacks.map_session], cfg, work / "change-net-untrained")
 
 
 def own_change_net(mstack: ImageStack, out: Path, steps: int) -> Path:
@@ -141,9 +161,10 @@ def ground_offset(fmt: str, root: Path, session: str, indices: list[int]) -> flo
 
 def run_trial(
     name: str, trial: int, work: Path, sim: ClassifierLocalizer, untrained: ClassifierLocalizer,
-    sim_net: Path, own_steps: int,
+    nets: dict[str, Path], own_steps: int,
 ) -> dict[str, Any]:  # fmt: skip
-    """Paste, preprocess, truth, every method's maps for one trial of one set."""
+    """Paste, preprocess, truth, every method's maps for one trial of one set (``nets``: the
+    change networks not trained on this trial's map, by row)."""
     folder, fmt, session, m_idx, l_idx = SETS[name]
     here = work / name.replace(" ", "-") / f"trial{trial}"
     pasted = here / "pasted"
@@ -174,8 +195,8 @@ def run_trial(
     learned = replace(evidence, kind="learned")
     runs: list[tuple[str, ClassifierLocalizer, EvidenceConfig]] = [
         ("default (sim)", sim, evidence), ("untrained", untrained, evidence),
-        ("learned (sim)", sim, replace(learned, model=str(sim_net))),
         ("learned (own map)", sim, replace(learned, model=str(own_net))),
+        *((m, sim, replace(learned, model=str(p))) for m, p in nets.items()),
     ]  # fmt: skip
     for method, loc, ev_cfg in runs:
         t0 = time.perf_counter()
@@ -246,6 +267,9 @@ def score_set(trials: list[dict[str, Any]], cfg: ProtocolConfig) -> dict[str, An
         m: ratio_of_means(aps[m], aps["dufomap"], resamples=cfg.resamples, seed=cfg.seed).to_dict()
         for m in LEARNED
     }
+    out["own_over_untrained_net"] = ratio_of_means(
+        aps["learned (own map)"], aps["learned (untrained)"], resamples=cfg.resamples, seed=cfg.seed
+    ).to_dict()  # what training on the map session adds to the change network
     out["own_net_train_s"] = float(np.mean([r["own_net_train_s"] for r in trials]))
     return out
 
@@ -272,6 +296,8 @@ def table(results: dict[str, Any]) -> str:
         rows.append(
             f"| {name} | over dufomap | | | "
             + "; ".join(f"{m}: {format_interval(v)}" for m, v in duf.items())
+            + f"; learned (own map) over learned (untrained): "
+            f"{format_interval(per['own_over_untrained_net'])}"
             + f" | best baseline: {per['default (sim)']['cell']['all']['baseline']} "
             f"(mAP {per['default (sim)']['cell']['all']['baseline_map']:.3f}) | | | | | |"
         )
@@ -304,6 +330,7 @@ def main() -> None:
     t0 = time.perf_counter()
     sim_net = sim_change_net(args.work, args.sim_net_steps)
     print(f"sim change net: {time.perf_counter() - t0:.0f} s", flush=True)
+    nets = {"learned (sim)": sim_net, "learned (untrained)": untrained_change_net(args.work)}
     sim, _ = load_localizer("classifier", ckpt, device="cpu")
     assert isinstance(sim, ClassifierLocalizer)
     torch.manual_seed(0)
@@ -317,7 +344,7 @@ def main() -> None:
     for name in args.sets:
         t0 = time.perf_counter()
         trials = [
-            run_trial(name, t, args.work, sim, untrained, sim_net, args.own_net_steps)
+            run_trial(name, t, args.work, sim, untrained, nets, args.own_net_steps)
             for t in args.trials
         ]
         print(f"{name}: {len(args.trials)} trials, {time.perf_counter() - t0:.0f} s; changed cells per image "
