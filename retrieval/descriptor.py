@@ -74,6 +74,9 @@ class DescriptorConfig:
         96, "polar backbone: sectors of the polar BEV (multiple of 4)", ">= 4"
     )
     polar_frequencies: int = param(4, "fft pooling: lowest azimuth frequencies kept", ">= 1")
+    polar_inner: float = param(
+        0.0, "polar backbone: inner radius of the polar grid, a share of the outer", "[0, 1)"
+    )
     disc_blocks: tuple[int, ...] = param(
         (4, 3, 2, 1), "residual blocks of psi_1..psi_n and psi_{n+1} (seed 002 IV-C)", ">= 1"
     )
@@ -261,6 +264,7 @@ def _polar_backbone(in_channels: int, cfg: DescriptorConfig) -> Backbone:
         cfg.polar_rings,
         cfg.polar_sectors,
         lambda c: norm_layer(cfg.norm, c),
+        cfg.polar_inner,
     )
 
 

@@ -15,8 +15,9 @@ shift by the polar resampling, so no yaw augmentation is needed and a CPU can af
   with ``torch.nn.functional.grid_sample`` (bilinear, batched), each polar cell the maximum
   of ``oversample x oversample`` samples (the BEV is a max-height image: a thin wall must not
   fall between two samples far from the sensor). Ring ``i`` covers radii
-  ``[i, i + 1) * r_max / rings``, ``r_max`` = half the shorter image side (the inscribed
-  circle: the corners are what a turn brings in from outside the image); sector ``j`` is
+  ``r_in + [i, i + 1) * (r_max - r_in) / rings`` (``r_in = inner * r_max``, 0 by default),
+  ``r_max`` = half the shorter image side (the inscribed circle: the corners are what a turn
+  brings in from outside the image); sector ``j`` is
   centred on azimuth ``2 pi j / sectors``, azimuth 0 = forward (up), growing toward the left
   (counter-clockwise on screen, the convention of ``toolkit.learn.augment.sector_masks``).
   A left turn of the sensor by one sector moves every feature one sector *down* (to ``j - 1``).
@@ -51,7 +52,7 @@ STAGE_STRIDES: tuple[tuple[int, int], ...] = ((1, 1), (2, 1), (2, 2), (2, 2), (1
 
 
 def polar_grid(
-    height: int, width: int, rings: int, sectors: int, oversample: int = 1
+    height: int, width: int, rings: int, sectors: int, oversample: int = 1, inner: float = 0.0
 ) -> torch.Tensor:
     """``grid_sample`` coordinates ``[1, rings * o, sectors * o, 2]`` (x = column, y = row,
     ``align_corners=False``) of the polar samples about the image centre (module doc).
@@ -65,9 +66,13 @@ def polar_grid(
             f"polar grid needs positive sizes, got image {height} x {width}, "
             f"{rings} rings x {sectors} sectors, oversample {oversample}"
         )
+    if not 0.0 <= inner < 1.0:
+        raise ValueError(f"inner must be in [0, 1), got {inner}")
     r_max = min(height, width) / 2.0
-    o = oversample
-    radius = (torch.arange(rings * o, dtype=torch.float64) + 0.5) / o * r_max / rings
+    r_in, o = inner * r_max, oversample
+    radius = (
+        r_in + (torch.arange(rings * o, dtype=torch.float64) + 0.5) / o * (r_max - r_in) / rings
+    )
     step = torch.arange(sectors * o, dtype=torch.float64)
     azimuth = 2 * math.pi * ((step + 0.5) / o - 0.5) / sectors
     # forward (+x) is up (row decreases), left (+y) is left (column decreases): toolkit.image.bev
@@ -80,16 +85,16 @@ def polar_grid(
 class PolarResample(nn.Module):
     """Cartesian BEV ``[B, C, H, W]`` -> polar ``[B, C, rings, sectors]`` (module doc)."""
 
-    def __init__(self, rings: int, sectors: int, oversample: int = 2) -> None:
+    def __init__(self, rings: int, sectors: int, oversample: int = 2, inner: float = 0.0) -> None:
         super().__init__()
-        self.rings, self.sectors, self.oversample = rings, sectors, oversample
+        self.rings, self.sectors, self.oversample, self.inner = rings, sectors, oversample, inner
         self._grids: dict[tuple[int, int, str], torch.Tensor] = {}
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         b, _, h, w = images.shape
         key = (h, w, str(images.device))
         if key not in self._grids:
-            grid = polar_grid(h, w, self.rings, self.sectors, self.oversample)
+            grid = polar_grid(h, w, self.rings, self.sectors, self.oversample, self.inner)
             self._grids[key] = grid.to(images.device)
         grid = self._grids[key].to(images.dtype).expand(b, -1, -1, -1)
         fine = F.grid_sample(
@@ -105,21 +110,24 @@ def to_cartesian(
     stride: tuple[int, int],
     rings: int,
     sectors: int,
+    inner: float = 0.0,
 ) -> torch.Tensor:
     """A polar feature map ``[B, C, R', S']`` (cell ``(i', j')`` centred on input polar cell
     ``(s_r i', s_a j')``) read at the cell centres of a Cartesian ``out_hw`` map covering the
-    ``image_hw`` image; zero outside the inscribed circle."""
+    ``image_hw`` image; zero outside the polar grid's annulus (``inner * r_max`` to ``r_max``)."""
     h, w = image_hw
     oh, ow = out_hw
     s_r, s_a = stride
     r_max = min(h, w) / 2.0
-    dev = polar.device
+    r_in, dev = inner * r_max, polar.device
     rows = ((torch.arange(oh, dtype=torch.float64) + 0.5) * h / oh - h / 2.0)[:, None]
     cols = ((torch.arange(ow, dtype=torch.float64) + 0.5) * w / ow - w / 2.0)[None, :]
     rows, cols = torch.broadcast_tensors(rows, cols)
     radius = torch.sqrt(rows**2 + cols**2)
     azimuth = torch.atan2(-cols, -rows) % (2 * math.pi)
-    ring = (radius / r_max * rings - 0.5).clamp(min=0.0) / s_r  # feature-row coordinate
+    ring = ((radius - r_in) / (r_max - r_in) * rings - 0.5).clamp(
+        min=0.0
+    ) / s_r  # feature-row coordinate
     sector = azimuth / (2 * math.pi) * sectors / s_a  # feature-column coordinate, [0, S')
     n_r, n_s = polar.shape[2], polar.shape[3]
     padded = torch.cat([polar[..., -1:], polar, polar[..., :1]], dim=3)  # circular by one
@@ -129,7 +137,7 @@ def to_cartesian(
     out = F.grid_sample(
         padded, grid.expand(len(polar), -1, -1, -1), mode="bilinear", align_corners=True
     )
-    inside = (radius <= r_max).to(dev, polar.dtype)
+    inside = ((radius <= r_max) & (radius >= r_in)).to(dev, polar.dtype)
     return out * inside
 
 
@@ -186,6 +194,7 @@ class PolarBackbone(Backbone):
         rings: int,
         sectors: int,
         norm: Callable[[int], nn.Module],
+        inner: float = 0.0,
     ) -> None:
         super().__init__()
         if sectors % 4 or rings < 8:
@@ -193,8 +202,8 @@ class PolarBackbone(Backbone):
                 f"the polar backbone needs sectors divisible by 4 (its azimuth stride) and at "
                 f"least 8 rings, got {rings} rings x {sectors} sectors"
             )
-        self.rings, self.sectors = rings, sectors
-        self.resample = PolarResample(rings, sectors)
+        self.rings, self.sectors, self.inner = rings, sectors, inner
+        self.resample = PolarResample(rings, sectors, inner=inner)
         w = width
         chans = (w, w, 2 * w, 4 * w, 8 * w)
         self.stem = circular_conv_block(in_channels, w, STAGE_STRIDES[0], norm(w))
@@ -227,7 +236,9 @@ class PolarBackbone(Backbone):
         features, polar_taps = self.encode(self.resample(x))
         strides = ((2, 1), (4, 2), (8, 4))
         taps = [
-            to_cartesian(t, (h, w), (-(-h // s), -(-w // s)), st, self.rings, self.sectors)
+            to_cartesian(
+                t, (h, w), (-(-h // s), -(-w // s)), st, self.rings, self.sectors, self.inner
+            )
             for t, s, st in zip(polar_taps, (4, 8, 16), strides)
         ]
         return features, taps

@@ -51,6 +51,11 @@ def test_polar_grid_puts_forward_at_sector_zero_and_left_at_a_quarter() -> None:
     torch.testing.assert_close(grid[0, 0, 0], torch.tensor([0.0, -1.0 / 32]))
     with pytest.raises(ValueError, match="positive sizes"):
         polar_grid(64, 64, 0, 16)
+    # inner = 0.5: the rings share radii 16..32 px; ring 0, sector 0 at 16 + 0.5 px ahead
+    inner = polar_grid(64, 64, 16, 16, inner=0.5)
+    torch.testing.assert_close(inner[0, 0, 0], torch.tensor([0.0, -16.5 / 32]))
+    with pytest.raises(ValueError, match="inner must be"):
+        polar_grid(64, 64, 16, 16, inner=1.0)
 
 
 def test_a_quarter_turn_is_a_circular_shift_of_the_polar_image() -> None:
@@ -145,6 +150,11 @@ def test_to_cartesian_reads_each_cell_at_its_radius_and_azimuth() -> None:
     assert abs(float(out[0, 1, 7]) - 6.02) < 0.01
     assert abs(float(out[1, 1, 7]) - 0.195) < 0.01
     assert float(out[:, 0, 0].abs().sum()) == 0.0  # the corner lies outside the circle
+    # inner = 0.5: cell (1, 7) (radius 26.08 px) -> ring (26.08 - 16) / 2 - 0.5 = 4.54;
+    # the cells nearer than 16 px hold nothing
+    annulus = to_cartesian(polar, (64, 64), (16, 16), (1, 1), rings, sectors, inner=0.5)[0]
+    assert abs(float(annulus[0, 1, 7]) - 4.54) < 0.01
+    assert float(annulus[:, 6:10, 6:10].abs().sum()) == 0.0
 
 
 def test_forward_taps_fit_d_and_feature_maps_are_the_cartesian_taps() -> None:
