@@ -94,6 +94,8 @@ def unused_settings(config: DSLConfig) -> dict[str, str]:
     if config.evidence.kind not in ("twin-features", "learned"):
         for name in ("region", "twins", "seen_through", "seen_reach_m"):
             unused[f"evidence.{name}"] = "evidence kinds twin-features, learned"
+    elif config.evidence.seen_through == 0:
+        unused["evidence.seen_reach_m"] = "a --*-evidence-seen-through above 0"
     if config.evidence.kind != "learned":
         unused["evidence.model"] = "evidence kind learned"
     return unused

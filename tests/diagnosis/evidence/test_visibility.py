@@ -214,3 +214,19 @@ def test_seen_through_finds_removed_objects_on_the_tiny_world(tiny_stacks: Path)
     alone = cell_level(plain.numpy(), truths, cells="occupied", side="added")
     fused = cell_level((plain + add).numpy(), truths, cells="occupied", side="added")
     assert fused.mean_ap > alone.mean_ap > fused.mean_positive_rate
+
+
+def test_a_reach_without_a_seen_through_weight_is_refused_as_unread() -> None:
+    from diagnosis.change.dsl import DSLConfig
+    from diagnosis.change.dsl import unused_settings as dsl_unused
+    from diagnosis.change.wfm import WFMConfig, unused_settings
+    from diagnosis.evidence.registry import EvidenceConfig
+
+    assert "evidence.seen_reach_m" in unused_settings(WFMConfig())
+    assert "evidence.seen_reach_m" in dsl_unused(DSLConfig(evidence=EvidenceConfig()))
+    on = EvidenceConfig(seen_through=4.0, seen_reach_m=40.0)
+    assert not {"evidence.seen_through", "evidence.seen_reach_m"} & set(
+        unused_settings(WFMConfig(evidence=on))
+    )
+    failure = unused_settings(WFMConfig(evidence=EvidenceConfig(kind="failure")))
+    assert {"evidence.seen_through", "evidence.seen_reach_m"} <= set(failure)
