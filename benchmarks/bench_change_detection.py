@@ -74,13 +74,13 @@ VARIANTS: dict[str, WFMConfig] = {
     "twin-features-l1": WFMConfig(evidence=EvidenceConfig(level=1)),
     "twin-features-tol0": WFMConfig(evidence=EvidenceConfig(tolerance_m=0.0)),
     "twin-features-all": WFMConfig(evidence=EvidenceConfig(region="all")),
-    # issues 18/19: + 4 x the seen-through removed evidence, rays with no hit trusted to 40 m
-    # (weight and reach chosen on seed 0 WI->SP; diagnosis.evidence.visibility)
-    "twin-features-seen": WFMConfig(evidence=EvidenceConfig(seen_through=4.0, seen_reach_m=40.0)),
+    # the localizer's features alone: without the default's 4 x seen-through removed evidence
+    # (issues 18/19; weight and reach chosen on seed 0 WI->SP; diagnosis.evidence.visibility)
+    "twin-features-alone": WFMConfig(evidence=EvidenceConfig(seen_through=0.0)),
 }
 
 #: variants the DUFOMap peer rows are paired with besides the default evidence
-PEER_VARIANTS = ("twin-features", "twin-features-seen")
+PEER_VARIANTS = ("twin-features", "twin-features-alone")
 
 
 def prepare(work: Path, seed: int, size: str = "small") -> dict[str, Any]:
@@ -282,10 +282,10 @@ LEARNED: dict[str, dict[str, Any]] = {
     "learned-head": {"backbone": "head"},
 }
 
-#: learned evidence fused with the seen-through evidence (issues 18/19): variant -> (the
+#: learned evidence without the seen-through evidence (its default since issues 18/19): variant -> (the
 #: LEARNED network it reads, its EvidenceConfig settings); no network of its own
 LEARNED_FUSED: dict[str, tuple[str, dict[str, Any]]] = {
-    "learned-seen": ("learned", {"seen_through": 4.0, "seen_reach_m": 40.0}),
+    "learned-alone": ("learned", {"seen_through": 0.0}),
 }
 
 

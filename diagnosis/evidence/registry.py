@@ -82,14 +82,15 @@ class EvidenceConfig:
         "season by diagnosis.evidence.learn_change.train_change_net)",
     )
     seen_through: float = param(
-        0.0,
+        # seed 0 WI->SP removed cell mAP 0.147 at 4 (2: 0.144, 8: 0.147); held on seed 2
+        4.0,
         "twin-features, learned: weight of the seen-through evidence added to the feature "
         "distance, the share of map twins occupied where the live sensor saw free space (a "
-        "removed object; 0 = off; diagnosis.evidence.visibility)",
+        "removed object; 0 = off: the localizer's features alone; diagnosis.evidence.visibility)",
         ">= 0",
     )
     seen_reach_m: float = param(
-        0.0,
+        40.0,
         "twin-features, learned, with seen_through: how far a live ray with no hit in the "
         "height band is trusted to have passed [m] (0 = such a ray says nothing)",
         ">= 0",

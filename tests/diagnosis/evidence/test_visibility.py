@@ -160,8 +160,10 @@ def test_the_evidence_kinds_add_the_seen_through_map() -> None:
         StaticFractionLocalizer(shape=(1, N, N)), live, torch.zeros(1, dtype=torch.long),
         windows, "keep", twin[:, None], RES,
     )  # fmt: skip
-    plain = gather_evidence(x, EvidenceConfig(twins=1), FusionConfig())
-    fused = gather_evidence(x, EvidenceConfig(twins=1, seen_through=4.0), FusionConfig())
+    plain = gather_evidence(x, EvidenceConfig(twins=1, seen_through=0.0), FusionConfig())
+    fused = gather_evidence(
+        x, EvidenceConfig(twins=1, seen_through=4.0, seen_reach_m=0.0), FusionConfig()
+    )
     assert torch.allclose(fused.maps, plain.maps + 4.0 * removed(live, twin))
     assert bool(fused.values[0, 1] > plain.values[0, 1])  # the window over the box
 
@@ -222,8 +224,10 @@ def test_a_reach_without_a_seen_through_weight_is_refused_as_unread() -> None:
     from diagnosis.change.wfm import WFMConfig, unused_settings
     from diagnosis.evidence.registry import EvidenceConfig
 
-    assert "evidence.seen_reach_m" in unused_settings(WFMConfig())
-    assert "evidence.seen_reach_m" in dsl_unused(DSLConfig(evidence=EvidenceConfig()))
+    off = EvidenceConfig(seen_through=0.0)
+    assert "evidence.seen_reach_m" in unused_settings(WFMConfig(evidence=off))
+    assert "evidence.seen_reach_m" in dsl_unused(DSLConfig(evidence=off))
+    assert EvidenceConfig().seen_through == 4.0 and EvidenceConfig().seen_reach_m == 40.0
     on = EvidenceConfig(seen_through=4.0, seen_reach_m=40.0)
     assert not {"evidence.seen_through", "evidence.seen_reach_m"} & set(
         unused_settings(WFMConfig(evidence=on))
