@@ -288,13 +288,18 @@ def _twin_source(config: DetectConfig, map_stack: ImageStack | None) -> ImageSta
 
 
 def _twin_images(
-    images: torch.Tensor, poses: np.ndarray, map_stack: ImageStack | None, count: int
-) -> tuple[torch.Tensor | None, float]:
-    """The ``count`` map twins ``[B, K, C, H, W]`` of live images at ``poses`` and the
-    images' pixel size [m]."""
+    images: torch.Tensor,
+    poses: np.ndarray,
+    map_stack: ImageStack | None,
+    count: int,
+    free: bool = False,
+) -> tuple[torch.Tensor | None, float, torch.Tensor | None]:
+    """The ``count`` map twins ``[B, K, C, H, W]`` of live images at ``poses``, the images'
+    pixel size [m] and, when ``free`` (a ``seen_added`` weight), the twins' own free space."""
     if map_stack is None or map_stack.bev is None:
-        return None, 1.0
-    return stack_twins(images, poses, map_stack, count).views, map_stack.bev.resolution_m
+        return None, 1.0, None
+    twins = stack_twins(images, poses, map_stack, count, free=free)
+    return twins.views, map_stack.bev.resolution_m, twins.free
 
 
 def _detect(
@@ -319,12 +324,13 @@ def _detect(
         parts = []
         for s in tqdm(range(0, len(mine), step), desc="wfm", disable=not progress):
             sel = mine[s : s + step]
-            twins, res = _twin_images(
-                images_all[sel], stack.poses[ids[sel]], map_stack, config.wfm.evidence.twins
-            )
+            twins, res, free = _twin_images(
+                images_all[sel], stack.poses[ids[sel]], map_stack, config.wfm.evidence.twins,
+                config.wfm.evidence.seen_added > 0,
+            )  # fmt: skip
             wfm = detect_wfm(
                 localizer, images_all[sel], targets[sel], config.wfm, ids[sel],
-                twins=twins, resolution_m=res,
+                twins=twins, resolution_m=res, twin_free=free,
             )  # fmt: skip
             parts.append(wfm)
         local = (
@@ -338,10 +344,14 @@ def _detect(
         if dist.active and not dist.is_main:
             torch_dist.barrier()
             return Detection(**{k: np.zeros(0) for k in Detection.ARRAYS}, mode="keep", meta={})
-        twins, res = _twin_images(
-            images_all, stack.poses[ids], map_stack, config.dsl.evidence.twins
-        )
-        result = run_dsl(localizer, images_all, targets, config.dsl, twins=twins, resolution_m=res)
+        twins, res, free = _twin_images(
+            images_all, stack.poses[ids], map_stack, config.dsl.evidence.twins,
+            config.dsl.evidence.seen_added > 0,
+        )  # fmt: skip
+        result = run_dsl(
+            localizer, images_all, targets, config.dsl, twins=twins, resolution_m=res,
+            twin_free=free,
+        )  # fmt: skip
         q = result.queries
         arrays = {
             "maps": result.maps.numpy(),

@@ -92,7 +92,7 @@ def unused_settings(config: DSLConfig) -> dict[str, str]:
         for name in ("level", "tolerance_m"):
             unused[f"evidence.{name}"] = "evidence kind twin-features"
     if config.evidence.kind not in ("twin-features", "learned"):
-        for name in ("region", "twins", "seen_through", "seen_reach_m"):
+        for name in ("region", "twins", "seen_through", "seen_reach_m", "seen_added"):
             unused[f"evidence.{name}"] = "evidence kinds twin-features, learned"
     elif config.evidence.seen_through == 0:
         unused["evidence.seen_reach_m"] = "a --*-evidence-seen-through above 0"
@@ -235,6 +235,7 @@ def run_dsl(
     answers: QueryResults | dict[str, QueryResults] | None = None,
     twins: torch.Tensor | None = None,
     resolution_m: float = 1.0,
+    twin_free: torch.Tensor | None = None,
 ) -> DSLResult:
     """Relevance-feedback diagnosis of live images ``[N, C, H, W]`` with places ``[N]``.
 
@@ -242,7 +243,8 @@ def run_dsl(
     with ``"live"`` and ``"twin"``), replayed instead of querying again. A query's answer does
     not depend on when it is asked, so replaying gives exactly the maps and query counts of a
     live run; budget curves over many strategies use it to pay for the queries once.
-    ``twins``: the map twins ``[N, C, H, W]`` for twin evidence (:mod:`diagnosis.evidence.registry`).
+    ``twins``: the map twins ``[N, C, H, W]`` for twin evidence (:mod:`diagnosis.evidence.registry`);
+    ``twin_free``: their own free space ``[N, K, H, W]`` (``Twins.free``, read by ``seen_added``).
     """
     config = config or DSLConfig()
     n, _, h, w = images.shape
@@ -263,6 +265,7 @@ def run_dsl(
         inputs = EvidenceInputs(
             localizer, images[sel], targets_t[sel], win, "keep",
             None if twins is None else twins[sel], resolution_m, answers=known,
+            twin_free=None if twin_free is None else twin_free[sel],
         )  # fmt: skip
         return gather_evidence(inputs, kind, config.fusion)
 

@@ -70,7 +70,7 @@ def unused_settings(config: WFMConfig) -> dict[str, str]:
         for name in ("level", "tolerance_m"):
             unused[f"evidence.{name}"] = "evidence kind twin-features"
     if kind not in ("twin-features", "learned"):
-        for name in ("region", "twins", "seen_through", "seen_reach_m"):
+        for name in ("region", "twins", "seen_through", "seen_reach_m", "seen_added"):
             unused[f"evidence.{name}"] = "evidence kinds twin-features, learned"
     elif config.evidence.seen_through == 0:
         unused["evidence.seen_reach_m"] = "a --*-evidence-seen-through above 0"
@@ -161,11 +161,14 @@ def detect_wfm(
     *,
     twins: torch.Tensor | None = None,
     resolution_m: float = 1.0,
+    twin_free: torch.Tensor | None = None,
 ) -> ChangeMaps:
     """WFM change maps for live images ``[B, C, H, W]`` with ground-truth places ``[B]``.
 
     ``twins``: the map twins ``[B, K, C, H, W]`` (:func:`diagnosis.evidence.twin.map_twins`), needed by the
-    twin evidence kinds; ``resolution_m``: the images' pixel size (feature tolerance).
+    twin evidence kinds; ``resolution_m``: the images' pixel size (feature tolerance);
+    ``twin_free``: the twins' own free space ``[B, K, H, W]`` (``Twins.free``), read by a
+    ``seen_added`` weight above 0.
     """
     config = config or WFMConfig()
     b, _, h, w = images.shape
@@ -175,8 +178,9 @@ def detect_wfm(
     mode: MaskMode = check_mode(config.mode)
     t = torch.as_tensor(np.asarray(targets.cpu() if isinstance(targets, torch.Tensor) else targets))
     inputs = EvidenceInputs(
-        localizer, images, t, windows, mode, twins, resolution_m, config.chunk_size
-    )
+        localizer, images, t, windows, mode, twins, resolution_m, config.chunk_size,
+        twin_free=twin_free,
+    )  # fmt: skip
     ev = gather_evidence(inputs, config.evidence, config.fusion)
     queries = ev.queries if ev.queries is not None else QueryResults.unasked(windows, mode)
     return ChangeMaps(ev.maps, queries, ev.values, ids)

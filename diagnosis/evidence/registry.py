@@ -30,6 +30,8 @@ Both twin-features and learned take ``seen_through`` (issues 18/19): a weight ti
 of the map twins occupied where the live sensor saw free space (2D ray casting on the live
 image, :mod:`diagnosis.evidence.visibility`) is added to the feature distance, so a removed
 object the live rays passed through outranks empty space the sensor never reached.
+``seen_added`` is the other side: a weight times the share of the twins whose own sensor saw
+free space where the live image is occupied (an added object; needs ``EvidenceInputs.twin_free``).
 
 Only the twin kinds (and ``learned``) can find removed objects (a live image shows them as empty space); their
 map twin is the localizer's own map data (classifier: its training images; retrieval: its
@@ -95,6 +97,13 @@ class EvidenceConfig:
         "height band is trusted to have passed [m] (0 = such a ray says nothing)",
         ">= 0",
     )
+    seen_added: float = param(
+        0.0,
+        "twin-features, learned: weight of the added side of the seen-through evidence, the "
+        "share of map twins whose own sensor saw free space where the live image is occupied "
+        "(an added object; 0 = off; the twins' free space is ray cast only when above 0)",
+        ">= 0",
+    )
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -113,7 +122,9 @@ class EvidenceConfig:
 class EvidenceInputs:
     """Live images ``[B, C, H, W]``, their places ``[B]``, windows ``[B, M, 4]`` and mode; the
     warped map twins ``[B, K, C, H, W]`` nearest first, or ``[B, C, H, W]`` for one (twin
-    kinds; :attr:`diagnosis.evidence.twin.Twins.views`); the pixel size [m] of the images."""
+    kinds; :attr:`diagnosis.evidence.twin.Twins.views`); the pixel size [m] of the images;
+    ``twin_free``: what the twins' own sensors saw free in the live frames (``seen_added``;
+    :attr:`diagnosis.evidence.twin.Twins.free`)."""
 
     localizer: Localizer
     images: torch.Tensor
@@ -124,6 +135,7 @@ class EvidenceInputs:
     resolution_m: float = 1.0
     chunk_size: int = 256
     answers: dict[str, QueryResults] | None = None  # "live" / "twin", with PDVs: replayed
+    twin_free: torch.Tensor | None = None  # bool [B, K, H, W]: Twins.free (seen_added)
 
 
 @dataclass
@@ -158,6 +170,25 @@ def _views(x: EvidenceInputs) -> torch.Tensor:
     if views.ndim != 5 or views.shape[:1] + views.shape[2:] != x.images.shape:
         raise ValueError(f"twins {list(x.twins.shape)} do not match images {list(x.images.shape)}")
     return views
+
+
+def _free(x: EvidenceInputs, config: EvidenceConfig) -> torch.Tensor:
+    """The first ``config.twins`` twins' own free space ``[B, K, H, W]`` (``seen_added``)."""
+    if x.twin_free is None:
+        raise ValueError(
+            f"evidence {config.kind!r} with seen_added {config.seen_added} reads the map twins' "
+            "own free space: pass EvidenceInputs.twin_free (stack_twins(..., free=True).free)"
+        )
+    want = (x.images.shape[0], config.twins, *x.images.shape[-2:])
+    free = x.twin_free
+    if (
+        free.ndim != 4
+        or free.shape[0] != want[0]
+        or free.shape[1] < config.twins
+        or free.shape[2:] != x.images.shape[-2:]
+    ):
+        raise ValueError(f"twin free space {list(free.shape)} does not match {list(want)}")
+    return free[:, : config.twins]
 
 
 def _twins(x: EvidenceInputs) -> torch.Tensor:
@@ -260,6 +291,12 @@ def twin_distance(
             x.images, views[:, : config.twins], x.resolution_m, reach_m=config.seen_reach_m
         )
         maps = fuse_seen_through(maps, removed, config.seen_through)
+    if config.seen_added > 0:  # live-occupied where the map's own sensors saw through
+        from diagnosis.evidence.visibility import added_evidence, fuse_seen_through
+
+        maps = fuse_seen_through(
+            maps, added_evidence(x.images, _free(x, config)), config.seen_added
+        )
     if config.region == "all":
         return Evidence(maps.float(), region_means(maps, x.windows, x.mode), None)
     occupied = ((x.images.amax(1) > 0) | (views[:, : config.twins].amax(dim=(1, 2)) > 0)).float()

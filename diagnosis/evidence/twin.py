@@ -38,11 +38,15 @@ class Twins:
         views: float32 ``[B, K, C, H, W]`` the twins warped into the live frames, in ``[0, 1]``.
         map_ids: int64 ``[B, K]`` index of each twin in the map stack.
         distance_m: float64 ``[B, K]`` live-to-twin distance [m].
+        free: bool ``[B, K, H, W]`` what each twin's own sensor saw free, warped into the live
+            frames like ``views`` (:func:`diagnosis.evidence.visibility.stack_twins_free`), or
+            None when it was not asked for (``stack_twins(..., free=True)``).
     """
 
     views: torch.Tensor
     map_ids: np.ndarray
     distance_m: np.ndarray
+    free: torch.Tensor | None = None
 
     @property
     def images(self) -> torch.Tensor:
@@ -161,17 +165,28 @@ def map_twins(
 
 
 def stack_twins(
-    live_images: torch.Tensor, live_poses: np.ndarray, map_stack: ImageStack, count: int = 1
+    live_images: torch.Tensor,
+    live_poses: np.ndarray,
+    map_stack: ImageStack,
+    count: int = 1,
+    free: bool = False,
 ) -> Twins:
     """The ``count`` twins of live images from a map stack: among the images its localizer is
-    built from (:func:`twin_candidates`), at the stack's pixel size."""
+    built from (:func:`twin_candidates`), at the stack's pixel size. ``free``: also ray cast
+    each twin's own free space into the live frames (``Twins.free``, the added side of the
+    seen-through evidence; the visibility module's default ray-casting settings)."""
     if map_stack.bev is None:
         raise ValueError(f"{map_stack.path}: not a BEV stack; its images have no map twins")
     cand = twin_candidates(map_stack.traversals, map_stack.places)
-    return map_twins(
+    twins = map_twins(
         live_images, live_poses, map_stack.images, map_stack.poses, map_stack.bev.resolution_m,
         cand, count,
     )  # fmt: skip
+    if free:
+        from diagnosis.evidence.visibility import stack_twins_free
+
+        twins.free = stack_twins_free(twins, map_stack, np.asarray(live_poses))
+    return twins
 
 
 def twin_difference(live: torch.Tensor, twins: torch.Tensor, tolerance_px: int = 1) -> torch.Tensor:

@@ -21,7 +21,9 @@ image:
 The added side is the same test from the twin's own sensor (its free space in its own frame,
 warped into the live frame like the twin image: :func:`twin_seen_free`); a live-occupied pixel
 there is evidence of an added object. The feature evidence is fused with these maps by the
-evidence kinds (``EvidenceConfig.seen_through``, :func:`fuse_seen_through`).
+evidence kinds (``EvidenceConfig.seen_through`` for the removed side, ``seen_added`` for the
+added side, its free space carried from :func:`diagnosis.evidence.twin.stack_twins` as
+``Twins.free``; :func:`fuse_seen_through`).
 """
 
 from __future__ import annotations
@@ -185,6 +187,7 @@ def removed_evidence(
 
 
 def fuse_seen_through(maps: torch.Tensor, removed: torch.Tensor, weight: float) -> torch.Tensor:
-    """The feature evidence ``[B, H, W]`` plus ``weight`` times the removed evidence (a pixel
-    seen through where the map stood is change whatever the features say)."""
+    """The feature evidence ``[B, H, W]`` plus ``weight`` times the removed (or added)
+    evidence (a pixel seen through where the map stood, or occupied where the map's sensors saw
+    through, is change whatever the features say)."""
     return maps + weight * removed.to(maps.dtype)

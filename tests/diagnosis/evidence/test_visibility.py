@@ -168,6 +168,53 @@ def test_the_evidence_kinds_add_the_seen_through_map() -> None:
     assert bool(fused.values[0, 1] > plain.values[0, 1])  # the window over the box
 
 
+def test_the_evidence_kinds_add_the_added_side_from_the_twins_free_space() -> None:
+    from diagnosis.change.fusion import FusionConfig
+    from diagnosis.evidence.registry import EvidenceConfig, EvidenceInputs, gather_evidence
+    from tests.diagnosis.fakes import StaticFractionLocalizer
+
+    live, twin = image(WALL, BOX), image(WALL)
+    windows = torch.tensor([[[0, 0, N, N], [10, 26, 20, 36]]])
+    seen = seen_free(twin, RES)[:, None]  # the twin's sensor saw the wall through the box
+    blocked = seen_free(image(WALL, NEAR), RES)[:, None]  # its view of the box was blocked
+    loc = StaticFractionLocalizer(shape=(1, N, N))
+
+    def run(free: torch.Tensor | None, weight: float) -> torch.Tensor:
+        x = EvidenceInputs(
+            loc, live, torch.zeros(1, dtype=torch.long), windows, "keep", twin[:, None], RES,
+            twin_free=free,
+        )  # fmt: skip
+        cfg = EvidenceConfig(twins=1, seen_through=0.0, seen_added=weight)
+        return gather_evidence(x, cfg, FusionConfig()).maps[0]
+
+    plain = run(None, 0.0)
+    added = run(seen, 2.0) - plain
+    assert torch.allclose(added[BOX_CELLS], torch.full((3, 4), 2.0))
+    assert torch.isclose(added.sum(), torch.tensor(24.0))  # the box's 12 pixels, weight 2
+    assert torch.equal(run(blocked, 2.0), plain)  # what the twin did not see is not flagged
+    with pytest.raises(ValueError, match="twin_free"):  # weight set, no free space carried
+        run(None, 1.0)
+    with pytest.raises(ValueError, match="does not match"):
+        run(seen[:, :, :8], 1.0)
+
+
+def test_an_added_weight_is_refused_as_unread_by_other_kinds() -> None:
+    from diagnosis.change.dsl import DSLConfig
+    from diagnosis.change.dsl import unused_settings as dsl_unused
+    from diagnosis.change.wfm import WFMConfig, unused_settings
+    from diagnosis.evidence.registry import EvidenceConfig
+
+    assert EvidenceConfig().seen_added == 0.0  # off by default
+    for kind in ("failure", "twin-failure", "twin-answers"):
+        other = EvidenceConfig(kind=kind)
+        assert "evidence.seen_added" in unused_settings(WFMConfig(evidence=other))
+        assert "evidence.seen_added" in dsl_unused(DSLConfig(evidence=other))
+    for kind in ("twin-features", "learned"):
+        mine = EvidenceConfig(kind=kind, seen_added=1.0)
+        assert "evidence.seen_added" not in unused_settings(WFMConfig(evidence=mine))
+        assert "evidence.seen_added" not in dsl_unused(DSLConfig(evidence=mine))
+
+
 def test_seen_through_finds_removed_objects_on_the_tiny_world(tiny_stacks: Path) -> None:
     """The default evidence through an untrained network, alone and with the seen-through map:
     removed-object cell AP above the feature evidence alone and above random."""
@@ -199,6 +246,10 @@ def test_seen_through_finds_removed_objects_on_the_tiny_world(tiny_stacks: Path)
         "keep", twins.views, live.bev.resolution_m,
     )  # fmt: skip
     add = added_evidence(images, stack_twins_free(twins, stacks.stacks[map_s], live.poses[ids]))
+    carried = stack_twins(images, live.poses[ids], stacks.stacks[map_s], 5, free=True)
+    assert carried.free is not None and twins.free is None  # ray cast only when asked
+    assert torch.equal(carried.views, twins.views)
+    assert torch.equal(added_evidence(images, carried.free), add)
     maps = {
         weight: gather_evidence(
             x, EvidenceConfig(seen_through=weight, seen_reach_m=40.0), FusionConfig()
@@ -211,10 +262,15 @@ def test_seen_through_finds_removed_objects_on_the_tiny_world(tiny_stacks: Path)
     assert scores[4.0].images_scored >= 3
     assert scores[4.0].mean_ap > 1.5 * scores[0.0].mean_ap
     assert scores[4.0].mean_ap > 3 * scores[4.0].mean_positive_rate
-    # the added side: live-occupied pixels the twins' own sensors saw free
-    plain = maps[0.0]
-    alone = cell_level(plain.numpy(), truths, cells="occupied", side="added")
-    fused = cell_level((plain + add).numpy(), truths, cells="occupied", side="added")
+    # the added side, wired: live-occupied pixels the twins' own sensors saw free, carried by
+    # stack_twins(free=True) into EvidenceInputs.twin_free; exactly the library functions' fusion
+    x.twin_free = carried.free
+    wired = gather_evidence(
+        x, EvidenceConfig(seen_through=4.0, seen_reach_m=40.0, seen_added=1.0), FusionConfig()
+    ).maps
+    assert torch.allclose(wired, maps[4.0] + add, atol=1e-6)
+    alone = cell_level(maps[4.0].numpy(), truths, cells="occupied", side="added")
+    fused = cell_level(wired.numpy(), truths, cells="occupied", side="added")
     assert fused.mean_ap > alone.mean_ap > fused.mean_positive_rate
 
 
