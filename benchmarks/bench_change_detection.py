@@ -53,6 +53,10 @@ log = logging.getLogger("bench_change_detection")
 #: map twins made per live image (the most any variant compares)
 TWINS = 8
 
+#: weight of the added side of the seen-through evidence in the *-added variants (seed 0
+#: WI->SP, cell mAP over the default, classifier: 0.5 1.07, 1 1.10, 2 1.09)
+ADDED_WEIGHT = 1.0
+
 #: variants whose point-level figures are computed too (they reopen every live scan)
 POINT_VARIANTS = ("paper", "twin-features")
 
@@ -77,10 +81,13 @@ VARIANTS: dict[str, WFMConfig] = {
     # the localizer's features alone: without the default's 4 x seen-through removed evidence
     # (issues 18/19; weight and reach chosen on seed 0 WI->SP; diagnosis.evidence.visibility)
     "twin-features-alone": WFMConfig(evidence=EvidenceConfig(seen_through=0.0)),
+    # + the added side (the twins' own sensors' free space where the live image is occupied;
+    # weight chosen on seed 0 WI->SP among 0.5 / 1 / 2; not the default yet)
+    "twin-features-added": WFMConfig(evidence=EvidenceConfig(seen_added=ADDED_WEIGHT)),
 }
 
 #: variants the DUFOMap peer rows are paired with besides the default evidence
-PEER_VARIANTS = ("twin-features", "twin-features-alone")
+PEER_VARIANTS = ("twin-features", "twin-features-alone", "twin-features-added")
 
 
 def prepare(work: Path, seed: int, size: str = "small") -> dict[str, Any]:
@@ -154,7 +161,7 @@ def run_pair(
     truths = truths_for(stacks, map_s, live_s, ids, "exact", cache=folder, progress=False)
     images = torch.from_numpy(live.float_images(ids))
     res = live.bev.resolution_m
-    twins = stack_twins(images, live.poses[ids], mstack, TWINS)
+    twins = stack_twins(images, live.poses[ids], mstack, TWINS, free=True)  # free: *-added
     base = baselines_for(baseline_maps(images), truths)
     h, w = images.shape[-2:]
     out: dict[str, Any] = {
@@ -167,8 +174,9 @@ def run_pair(
             windows = wfm_windows(wfm, ids, h, w)
             mode = check_mode(wfm.mode)
             x = EvidenceInputs(
-                loc, images, torch.as_tensor(live.places[ids]), windows, mode, twins.views, res
-            )
+                loc, images, torch.as_tensor(live.places[ids]), windows, mode, twins.views, res,
+                twin_free=twins.free,
+            )  # fmt: skip
             if wfm.evidence.kind != "twin-features":
                 key = f"{name}_{wfm.mode}{wfm.mask_side}_{wfm.windows}_{wfm.seed}"
                 x.answers = {
@@ -198,8 +206,9 @@ def run_pair(
         if learned:
             windows = wfm_windows(WFMConfig(), ids, h, w)
             x = EvidenceInputs(
-                loc, images, torch.as_tensor(live.places[ids]), windows, "keep", twins.views, res
-            )
+                loc, images, torch.as_tensor(live.places[ids]), windows, "keep", twins.views, res,
+                twin_free=twins.free,
+            )  # fmt: skip
             refs["default"] = DEFAULT_MAPS.get((map_s, live_s, name), np.zeros(0))
             train_on = stacks.stacks[stacks.map_session]
             out[name].update(learned_rows(work, map_s, name, train_on, x, truths, base, cfg,
@@ -255,7 +264,10 @@ def references(
     c, h, w = (int(v) for v in x.images.shape[1:])
     untrained = ClassifierLocalizer(net, loc.place_table, (c, h, w))
     wfm = WFMConfig()
-    y = EvidenceInputs(untrained, x.images, x.targets, windows, "keep", x.twins, x.resolution_m)
+    y = EvidenceInputs(
+        untrained, x.images, x.targets, windows, "keep", x.twins, x.resolution_m,
+        twin_free=x.twin_free,
+    )  # fmt: skip
     ev = gather_evidence(y, wfm.evidence, wfm.fusion)
     out = {}
     for name, maps, values in (
@@ -286,6 +298,7 @@ LEARNED: dict[str, dict[str, Any]] = {
 #: LEARNED network it reads, its EvidenceConfig settings); no network of its own
 LEARNED_FUSED: dict[str, tuple[str, dict[str, Any]]] = {
     "learned-alone": ("learned", {"seen_through": 0.0}),
+    "learned-added": ("learned", {"seen_added": ADDED_WEIGHT}),  # + the added side
 }
 
 

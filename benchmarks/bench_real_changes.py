@@ -181,9 +181,12 @@ def run_trial(
     ids = np.arange(len(live.scan_index))
     truths = truths_for(stacks, "map", "live", ids, "exact", cache=here, progress=False)
     images = torch.from_numpy(live.float_images(ids))
-    twins = stack_twins(images, live.poses[ids], mstack, min(TWINS, len(mstack.scan_index)))
-    assert live.bev is not None
     wfm = WFMConfig()
+    twins = stack_twins(
+        images, live.poses[ids], mstack, min(TWINS, len(mstack.scan_index)),
+        free=wfm.evidence.seen_added > 0,  # the added side's free space, when it is weighted
+    )  # fmt: skip
+    assert live.bev is not None
     windows = wfm_windows(wfm, ids, *images.shape[-2:])
     maps: dict[str, np.ndarray] = {}
     values: dict[str, np.ndarray] = {}
@@ -202,7 +205,7 @@ def run_trial(
         t0 = time.perf_counter()
         x = EvidenceInputs(
             loc, images, torch.zeros(len(ids), dtype=torch.long), windows, "keep", twins.views,
-            live.bev.resolution_m,
+            live.bev.resolution_m, twin_free=twins.free,
         )  # fmt: skip
         ev = gather_evidence(x, ev_cfg, wfm.fusion)
         maps[method], values[method] = ev.maps.numpy(), ev.values.numpy()

@@ -256,10 +256,10 @@ def evidence_diagnosis(
     whole = torch.tensor([[0, 0, h, w]]).expand(len(images), 1, 4).clone()
     scores = []
     for name in names:
-        view = stack_twins(images, poses, stacks.stacks[name], twins)
-        x = EvidenceInputs(None, images, torch.as_tensor(targets), whole, "keep", view.views,  # type: ignore[arg-type]
-                           stacks.stacks[name].bev.resolution_m)  # type: ignore[union-attr]  # fmt: skip
         cfg = EvidenceConfig(kind="learned", model=str(models[name]), twins=twins)
+        view = stack_twins(images, poses, stacks.stacks[name], twins, free=cfg.seen_added > 0)
+        x = EvidenceInputs(None, images, torch.as_tensor(targets), whole, "keep", view.views,  # type: ignore[arg-type]
+                           stacks.stacks[name].bev.resolution_m, twin_free=view.free)  # type: ignore[union-attr]  # fmt: skip
         scores.append(gather_evidence(x, cfg, FusionConfig()).values[:, 0].numpy())
     score = np.stack(scores, axis=1)  # [Q, N]
     places, inverse, counts = np.unique(targets, return_inverse=True, return_counts=True)
