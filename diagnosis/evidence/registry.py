@@ -98,6 +98,8 @@ class EvidenceConfig:
         ">= 0",
     )
     seen_added: float = param(
+        # off until the lead decides; seed 0 WI->SP cell mAP over seen-through alone, classifier
+        # 0.5 / 1 / 2: 1.07 / 1.10 / 1.09 (2 costs removed AP 3%); at 1 on seed 2: 1.05-1.11x
         0.0,
         "twin-features, learned: weight of the added side of the seen-through evidence, the "
         "share of map twins whose own sensor saw free space where the live image is occupied "
