@@ -66,7 +66,10 @@ def preset_section(presets: Mapping[str, Any]) -> Section:
         text=[
             "default: the localizer's own features of the live image against its map twin "
             "(the map image nearest the live pose, moved into the live frame; "
-            "diagnosis.evidence.registry twin-features). paper: seed 001 literally (erased windows, "
+            "diagnosis.evidence.registry twin-features), plus the seen-through evidence: map "
+            "twins occupied where the live sensor saw free space (diagnosis.evidence.visibility). "
+            "learned: the same with a change network trained on the map season alone. "
+            "paper: seed 001 literally (erased windows, "
             "1/sum(1/r) rank fusion, the entropy bonus). Each ratio has its paired-bootstrap "
             "95% interval over the live images. 'best baseline' is the best detector that "
             "uses the live image alone (emptiness, sparsity, range, height; "
