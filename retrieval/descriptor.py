@@ -108,6 +108,11 @@ class DescriptorConfig:
                 f"pooling {self.pooling!r} does not fit backbone {self.backbone!r}: the polar "
                 "backbone pools with gem, azimuth or fft, and only it with azimuth or fft"
             )
+        if self.backbone == "polar" and self.polar_sectors % 4:  # rings: the field's bound
+            raise ValueError(
+                f"the polar backbone needs polar_sectors divisible by 4 (its azimuth stride), "
+                f"got {self.polar_sectors}"
+            )
 
 
 def norm_layer(kind: str, channels: int) -> nn.Module:

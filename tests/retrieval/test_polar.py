@@ -174,8 +174,10 @@ def test_configurations_that_do_not_fit_are_refused() -> None:
         DescriptorConfig(pooling="azimuth")
     with pytest.raises(ValueError, match="does not fit backbone"):
         DescriptorConfig(backbone="polar", pooling="ring")
-    with pytest.raises(ValueError, match="divisible by 4"):
-        build_descriptor(DescriptorConfig(backbone="polar", pooling="fft", polar_sectors=30), 1)
+    with pytest.raises(ValueError, match="divisible by 4"):  # refused with the config, at parse
+        DescriptorConfig(backbone="polar", pooling="fft", polar_sectors=30)
+    with pytest.raises(ValueError, match="polar_rings must be an integer >= 8"):
+        DescriptorConfig(backbone="polar", pooling="azimuth", polar_rings=4)
     with pytest.raises(ConfigError):
         from retrieval.train_config import descriptor_config
 
