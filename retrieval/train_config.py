@@ -127,7 +127,12 @@ PRESETS: dict[str, dict[str, Any]] = {
     "self": {"loss": {"losses": "self"}},
     "self+desc": {"loss": {"losses": "self+desc"}},
     "recipe": RECIPE,
-    "long": _merge(RECIPE, {"train": {"epochs": 15}, "lr_step_epochs": 8}),
+    # validation at 2 m: at 5 m the map season's validation R@1 saturates at 0.99 from epoch 6
+    # and the choice is noise; at 2 m it keeps rising (seed 0: epoch 14, seed 2: epoch 10).
+    # R@1 at 5 m, SP / SU / AU, 2 m minus 5 m selection (paired): seed 0 (tuning) +1.5 / +1.8 /
+    # +3.7 (97.4 / 94.9 / 93.0); seed 2 +2.2 / +2.9 / +2.9 (95.7 / 90.9 / 87.0). The logged
+    # per-season curves are at 2 m too.
+    "long": _merge(RECIPE, {"train": {"epochs": 15}, "lr_step_epochs": 8, "val_radius_m": 2.0}),
     "conlocgan": _merge(RECIPE, {"loss": {"losses": "full"}}),
     "polar": _merge(RECIPE, {"model": POLAR_MODEL}),
 }

@@ -29,6 +29,7 @@ def test_the_recipe_presets_differ_only_where_named() -> None:
     assert conlocgan.mining == recipe.mining and conlocgan.augment == recipe.augment
     long = descriptor_config("long")
     assert long.train.epochs > recipe.train.epochs and long.mining == recipe.mining
+    assert long.val_radius_m == 2.0 < recipe.val_radius_m  # a validation that does not saturate
     # overrides still reach a preset's nested fields (the demo sets epochs and the seed)
     assert descriptor_config("recipe", train={"epochs": 2}).train.epochs == 2
     assert descriptor_config("recipe", train={"epochs": 2}).mining.hard_negatives == 10
