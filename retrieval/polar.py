@@ -130,7 +130,7 @@ def to_cartesian(
     ) / s_r  # feature-row coordinate
     sector = azimuth / (2 * math.pi) * sectors / s_a  # feature-column coordinate, [0, S')
     n_r, n_s = polar.shape[2], polar.shape[3]
-    padded = torch.cat([polar[..., -1:], polar, polar[..., :1]], dim=3)  # circular by one
+    padded = F.pad(polar, (1, 1, 0, 0), mode="circular")  # one sector either side
     y = 2 * ring / max(n_r - 1, 1) - 1 if n_r > 1 else torch.zeros_like(ring)
     x = 2 * (sector + 1) / (n_s + 1) - 1
     grid = torch.stack([x, y.clamp(max=1.0)], dim=-1)[None].to(dev, polar.dtype)
@@ -174,7 +174,7 @@ class CircularPad(nn.Module):
     """One column of circular padding on each side of the sector (last) axis."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.cat([x[..., -1:], x, x[..., :1]], dim=3)
+        return F.pad(x, (1, 1, 0, 0), mode="circular")
 
 
 class PolarBackbone(Backbone):
@@ -248,9 +248,8 @@ class AzimuthGeM(GeM):
     """GeM along azimuth per ring: polar ``[B, C, R, S] -> [B, C * R]`` (invariant to a
     circular shift of the sector axis)."""
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        p = self.p.clamp(min=1.0)
-        return x.clamp(min=self.eps).pow(p).mean(dim=3).pow(1.0 / p).flatten(1)
+    def __init__(self, p: float = 3.0, eps: float = 1e-6) -> None:
+        super().__init__(p, eps, dims=(3,))
 
 
 class AzimuthFFT(nn.Module):

@@ -19,16 +19,18 @@ from torch import nn
 
 
 class GeM(nn.Module):
-    """Generalised mean ``(mean x^p)^(1/p)``, learned ``p``: ``[B x C x H x W] -> [B x C]``."""
+    """Generalised mean ``(mean x^p)^(1/p)``, learned ``p``, over the axes ``dims``, the rest
+    flattened after the batch: ``[B x C x H x W] -> [B x C]`` by default."""
 
-    def __init__(self, p: float = 3.0, eps: float = 1e-6) -> None:
+    def __init__(self, p: float = 3.0, eps: float = 1e-6, dims: tuple[int, ...] = (2, 3)) -> None:
         super().__init__()
         self.p = nn.Parameter(torch.tensor(float(p)))
         self.eps = eps
+        self.dims = dims
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         p = self.p.clamp(min=1.0)
-        return x.clamp(min=self.eps).pow(p).mean(dim=(2, 3)).pow(1.0 / p)
+        return x.clamp(min=self.eps).pow(p).mean(dim=self.dims).pow(1.0 / p).flatten(1)
 
 
 def ring_index(height: int, width: int, rings: int) -> torch.Tensor:

@@ -30,7 +30,13 @@ import torch
 
 from diagnosis.change.fusion import FusionConfig, coverage_sums, fuse, mean_fusion
 from diagnosis.evidence.engine import QueryResults
-from diagnosis.evidence.registry import Evidence, EvidenceConfig, EvidenceInputs, gather_evidence
+from diagnosis.evidence.registry import (
+    Evidence,
+    EvidenceConfig,
+    EvidenceInputs,
+    gather_evidence,
+    unread_settings,
+)
 from diagnosis.localizer.protocol import Localizer
 from toolkit.core.config import FieldError, check_fields, param
 from toolkit.core.errors import ConfigError
@@ -85,20 +91,7 @@ def unused_settings(config: DSLConfig) -> dict[str, str]:
         unused["query_fraction"] = unused["seed"] = (
             "every strategy but FULL (which queries every candidate)"
         )
-    if config.evidence.kind != "failure":
-        for name in ("evidence", "rank_fusion", "entropy_policy", "entropy_threshold"):
-            unused[f"fusion.{name}"] = "evidence kind failure"
-    if config.evidence.kind != "twin-features":
-        for name in ("level", "tolerance_m"):
-            unused[f"evidence.{name}"] = "evidence kind twin-features"
-    if config.evidence.kind not in ("twin-features", "learned"):
-        for name in ("region", "twins", "seen_through", "seen_reach_m", "seen_added"):
-            unused[f"evidence.{name}"] = "evidence kinds twin-features, learned"
-    elif config.evidence.seen_through == 0:
-        unused["evidence.seen_reach_m"] = "a --*-evidence-seen-through above 0"
-    if config.evidence.kind != "learned":
-        unused["evidence.model"] = "evidence kind learned"
-    return unused
+    return unused | unread_settings(config.evidence)
 
 
 @dataclass

@@ -17,7 +17,12 @@ import torch
 
 from diagnosis.change.fusion import FusionConfig
 from diagnosis.evidence.engine import QueryResults
-from diagnosis.evidence.registry import EvidenceConfig, EvidenceInputs, gather_evidence
+from diagnosis.evidence.registry import (
+    EvidenceConfig,
+    EvidenceInputs,
+    gather_evidence,
+    unread_settings,
+)
 from diagnosis.localizer.protocol import Localizer
 from toolkit.core.config import FieldError, check_fields, param
 from toolkit.core.errors import ConfigError
@@ -59,24 +64,10 @@ QUERYING_KINDS = ("failure", "twin-failure", "twin-answers")
 def unused_settings(config: WFMConfig) -> dict[str, str]:
     """The settings ``config``'s evidence kind does not read: dotted field path -> which
     evidence kinds read it (``mapdiag detect`` refuses such a flag when it is given)."""
-    kind = config.evidence.kind
     unused: dict[str, str] = {}
-    if kind not in QUERYING_KINDS:
+    if config.evidence.kind not in QUERYING_KINDS:
         unused["chunk_size"] = "evidence kinds " + ", ".join(QUERYING_KINDS)
-    if kind != "failure":
-        for name in ("evidence", "rank_fusion", "entropy_policy", "entropy_threshold"):
-            unused[f"fusion.{name}"] = "evidence kind failure"
-    if kind != "twin-features":
-        for name in ("level", "tolerance_m"):
-            unused[f"evidence.{name}"] = "evidence kind twin-features"
-    if kind not in ("twin-features", "learned"):
-        for name in ("region", "twins", "seen_through", "seen_reach_m", "seen_added"):
-            unused[f"evidence.{name}"] = "evidence kinds twin-features, learned"
-    elif config.evidence.seen_through == 0:
-        unused["evidence.seen_reach_m"] = "a --*-evidence-seen-through above 0"
-    if kind != "learned":
-        unused["evidence.model"] = "evidence kind learned"
-    return unused
+    return unused | unread_settings(config.evidence)
 
 
 def check_image_size(config: WFMConfig, height: int, width: int) -> None:

@@ -120,6 +120,28 @@ class EvidenceConfig:
         return self.kind.startswith("twin-") or self.kind == "learned"
 
 
+def unread_settings(config: EvidenceConfig) -> dict[str, str]:
+    """The evidence and fusion settings of a detector (WFM, DSL) that its evidence kind
+    ``config.kind`` does not read: dotted path under the detector's config -> which kinds read
+    it (``mapdiag detect`` refuses such a flag when it is given)."""
+    kind = config.kind
+    unread: dict[str, str] = {}
+    if kind != "failure":
+        for name in ("evidence", "rank_fusion", "entropy_policy", "entropy_threshold"):
+            unread[f"fusion.{name}"] = "evidence kind failure"
+    if kind != "twin-features":
+        for name in ("level", "tolerance_m"):
+            unread[f"evidence.{name}"] = "evidence kind twin-features"
+    if kind not in ("twin-features", "learned"):
+        for name in ("region", "twins", "seen_through", "seen_reach_m", "seen_added"):
+            unread[f"evidence.{name}"] = "evidence kinds twin-features, learned"
+    elif config.seen_through == 0:
+        unread["evidence.seen_reach_m"] = "a --*-evidence-seen-through above 0"
+    if kind != "learned":
+        unread["evidence.model"] = "evidence kind learned"
+    return unread
+
+
 @dataclass
 class EvidenceInputs:
     """Live images ``[B, C, H, W]``, their places ``[B]``, windows ``[B, M, 4]`` and mode; the

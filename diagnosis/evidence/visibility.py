@@ -50,13 +50,12 @@ SECTORS = 1440
 MARGIN_M = 0.6
 
 
-def _polar(h: int, w: int, origin: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Range [px] ``[B, H, W]`` and azimuth [rad] of every pixel centre about ``origin``
-    ``[B, 2]`` (row, column in continuous pixel coordinates)."""
-    rows = torch.arange(h, dtype=torch.float64) + 0.5
-    cols = torch.arange(w, dtype=torch.float64) + 0.5
-    dr = rows[None, :, None] - origin[:, 0, None, None]
-    dc = cols[None, None, :] - origin[:, 1, None, None]
+def _polar(h: int, w: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Range [px] ``[1, H, W]`` and azimuth [rad] of every pixel centre about the image
+    centre (the sensor)."""
+    dr = (torch.arange(h, dtype=torch.float64) + 0.5 - h / 2)[None, :, None]
+    dc = (torch.arange(w, dtype=torch.float64) + 0.5 - w / 2)[None, None, :]
+    dr, dc = torch.broadcast_tensors(dr, dc)
     return torch.hypot(dr, dc), torch.atan2(dc, dr)
 
 
@@ -77,7 +76,6 @@ def seen_free(
     sectors: int = SECTORS,
     margin_m: float = MARGIN_M,
     reach_m: float = 0.0,
-    origin: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """bool ``[B, H, W]``: the pixels of BEV images ``[B, C, H, W]`` (occupied where any
     channel is above 0) that the sensor saw free (module docstring).
@@ -88,8 +86,8 @@ def seen_free(
         margin_m: a pixel within this distance before its rays' hit is not free [m] (>= 0).
         reach_m: how far a ray with no hit in the band is trusted to have passed [m]; 0: such
             a ray says nothing (unknown).
-        origin: ``[B, 2]`` the sensor in continuous pixel coordinates (row, column); default
-            the image centre (the BEV convention).
+
+    The sensor is at the image centre (the BEV convention).
     """
     if images.ndim != 4:
         raise ValueError(f"images must be [B, C, H, W], got {list(images.shape)}")
@@ -99,9 +97,8 @@ def seen_free(
             f"{margin_m}, {reach_m}, {resolution_m})"
         )
     b, _, h, w = images.shape
-    if origin is None:
-        origin = torch.tensor([[h / 2, w / 2]], dtype=torch.float64).expand(b, 2)
-    rng, az = _polar(h, w, origin.to(torch.float64))
+    rng, az = _polar(h, w)
+    rng, az = rng.expand(b, h, w), az.expand(b, h, w)
     centre, reach = _spans(rng, az, sectors)
     occupied = images.amax(1) > 0
     none = reach_m / resolution_m if reach_m > 0 else 0.0
