@@ -225,6 +225,7 @@ def _build_stacks(
     names = sorted(opened, key=lambda n: -len(opened[n]))
     scans = sum(len(s) for s in opened.values())
     wanted = workers if workers is not None else auto_workers(scans // 1000, min_jobs=2)
+    log.info("%d scans in %d process(es)", scans, min(wanted, len(names)))
     if min(wanted, len(names)) < 2:
         return {n: build_stack(opened[n], out / n, bev, progress=progress, **options)
                 for n in opened}  # fmt: skip

@@ -200,6 +200,7 @@ def _scan_all(world: World, out: Path, progress: bool, workers: int) -> dict[str
     if workers > 1 and not can_fork():
         log.info("open3d is already loaded in this process: simulating in one process")
         workers = 1
+    log.info("%d scans in %d process(es)", total, workers)
     if workers <= 1:
         with tqdm(total=total, desc="simulate scans", unit="scan", disable=not progress) as bar:
             for task in tasks:
