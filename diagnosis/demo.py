@@ -40,7 +40,7 @@ from toolkit.core.config import check_fields, from_dict, param, replace, to_dict
 from toolkit.core.errors import ConfigError
 from toolkit.core.io import write_json
 from toolkit.core.runfolder import fingerprint, open_run, watch_begun
-from toolkit.image.preprocess import PreprocessResult, preprocess
+from toolkit.image.preprocess import PreprocessConfig, PreprocessResult, preprocess
 from toolkit.learn.training import TrainConfig
 from toolkit.score.metrics import agreement
 
@@ -63,6 +63,22 @@ class DemoConfig:
     descriptor_epochs: int = param(5, "descriptor training epochs (map season)", ">= 1")
     descriptor_preset: str = param(
         "recipe", "descriptor training preset (retrieval.train_config.PRESETS; cpu: until issue 17)"
+    )
+    localization_z_max_m: float = param(
+        # issue 17: in the 0.5-1.5 m band every learned descriptor trails Scan Context (max
+        # height, no ceiling) by 6-12 points; with the walls and trunks up to 6 m a polar one
+        # beats it on every season and at every turn (README, "Localization")
+        6.0, "the localization descriptor's own stacks keep heights up to this [m] (0: no "
+        "such descriptor; the diagnosed localizers stay in the change band)", ">= 0",
+    )  # fmt: skip
+    localization_preset: str = param(
+        "polar", "the localization descriptor's training preset (retrieval.train_config.PRESETS)"
+    )
+    localization_epochs: int = param(
+        # its validation R@1 reaches 1.0 at epoch 3 on seeds 0 and 2 (the rate halves after 4)
+        3,
+        "the localization descriptor's training epochs (map season)",
+        ">= 1",
     )
     finetune_epochs: int = param(2, "classifier epochs on another map season (map update)", ">= 1")
     train_every: int = param(2, "train on every k-th map image (neighbours 2 m apart)", ">= 1")
@@ -114,10 +130,16 @@ class DemoConfig:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         from retrieval.train_config import PRESETS
 
-        if self.descriptor_preset not in PRESETS:
-            raise ConfigError(
-                f"descriptor_preset {self.descriptor_preset!r} is not one of {sorted(PRESETS)}"
-            )
+        for name in ("descriptor_preset", "localization_preset"):
+            if getattr(self, name) not in PRESETS:
+                raise ConfigError(f"{name} {getattr(self, name)!r} is not one of {sorted(PRESETS)}")
+        if self.localization_epochs < 1:
+            raise ConfigError(f"localization_epochs must be >= 1, got {self.localization_epochs}")
+        if self.localization_z_max_m:  # a band that is no band: said before the world is built
+            try:
+                self.tall_band()
+            except ConfigError as err:
+                raise ConfigError(f"localization_z_max_m {self.localization_z_max_m:g}: {err}")
         if min(self.ms_sweep, default=1) < 1 or min(self.th_sweep, default=1.0) <= 0:
             raise ConfigError(f"ms_sweep {self.ms_sweep} and th_sweep {self.th_sweep} must be > 0")
         bad = [p for p in self.pairs if not all(p.partition(":")[::2])]
@@ -125,6 +147,10 @@ class DemoConfig:
             raise ConfigError(f"pairs must read MAP:LIVE (e.g. 2012-01-22:2012-03-31), got {bad}")
         if self.data and not Path(self.data).is_dir():
             raise ConfigError(f"data {self.data}: does not exist (give a dataset root folder)")
+
+    def tall_band(self) -> PreprocessConfig:
+        """The localization descriptor's stacks: the default preset up to ``localization_z_max_m``."""
+        return PreprocessConfig(z_max_m=self.localization_z_max_m)
 
 
 DEMO_PRESETS: dict[str, dict[str, Any]] = {
@@ -135,6 +161,7 @@ DEMO_PRESETS: dict[str, dict[str, Any]] = {
         "study_sides": (25, 75),
         "classifier_epochs": 6,
         "descriptor_epochs": 2,
+        "localization_epochs": 1,
         "finetune_epochs": 1,
         "train_every": 1,
         "live_every": 6,
@@ -260,6 +287,8 @@ def _run_demo(out: Path, config: DemoConfig, progress: bool) -> DemoResult:
         "evaluate localization",
         lambda: steps.localization(stacks, classifier, descriptor, runs, config, progress),
     )
+    if config.localization_z_max_m:
+        localization["tall_band"] = _tall_band_localization(stages, data, runs, config, progress)
     kinds = ("exact", "data") if config.data_truth else ("exact",)
     found = _diagnose_pairs(
         stages, stacks, (classifier, descriptor), out, config, truth,
@@ -306,13 +335,18 @@ def _run_demo(out: Path, config: DemoConfig, progress: bool) -> DemoResult:
     return DemoResult(out, metrics, report, stages.seconds, stages.runs)
 
 
-def descriptor_train_config(config: DemoConfig) -> DescriptorTrainConfig:
+def descriptor_train_config(
+    config: DemoConfig, localization: bool = False
+) -> DescriptorTrainConfig:
     """The demo's descriptor training (also the benchmarks'): ``descriptor_preset`` at
-    ``descriptor_epochs``, every ``train_every``-th map image, the learning curves logged on
-    every 8th held-out and query image (information only; ``monitor_every``)."""
+    ``descriptor_epochs`` (``localization``: ``localization_preset`` at ``localization_epochs``),
+    every ``train_every``-th map image, the learning curves logged on every 8th held-out and
+    query image (information only; ``monitor_every``)."""
+    preset = config.localization_preset if localization else config.descriptor_preset
+    epochs = config.localization_epochs if localization else config.descriptor_epochs
     return descriptor_config(
-        config.descriptor_preset,
-        train={"epochs": config.descriptor_epochs, "seed": config.seed, "device": config.device},
+        preset,
+        train={"epochs": epochs, "seed": config.seed, "device": config.device},
         split={"train_every": config.train_every},
         monitor_every=8,
     )
@@ -350,6 +384,37 @@ def _train(
         ),
     )
     return clf.best_path, desc.best_path
+
+
+def _tall_band_localization(
+    stages: Stages, data: Path, runs: Path, config: DemoConfig, progress: bool
+) -> Record:
+    """The localization descriptor (issue 17): its own stacks of the same scans with the
+    heights up to ``localization_z_max_m`` (``<data>/stacks/tall``), trained on the map season
+    there and evaluated beside Scan Context and raw BEV of those stacks. The diagnosed
+    localizers keep the change band, where the change truth lies."""
+    tall = stages.run(
+        "preprocess (tall band)",
+        lambda: preprocess(data, data / "stacks" / "tall", config.tall_band(), progress=progress),
+    )
+    desc_cfg = descriptor_train_config(config, localization=True)
+    desc = stages.run(
+        "train localization descriptor",
+        lambda: train_descriptor(
+            tall,
+            keyed(runs, "localization-descriptor", desc_cfg),
+            desc_cfg,
+            resume=True,
+            overwrite="stale",
+            progress=progress,
+        ),
+    )
+    record = stages.run(
+        "evaluate localization (tall band)",
+        lambda: steps.localization(tall, None, desc.best_path, runs, config, progress,
+                                   name="localization-tall", refine=False),
+    )  # fmt: skip
+    return {**record, "z_max_m": config.localization_z_max_m, "preset": config.localization_preset}
 
 
 @dataclass

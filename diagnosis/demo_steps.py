@@ -108,19 +108,23 @@ def detect_config(config: DemoConfig, every: int) -> DetectConfig:
 
 def localization(
     stacks: PreprocessResult,
-    classifier: Path,
+    classifier: Path | None,
     descriptor: Path,
     runs: Path,
     config: DemoConfig,
     progress: bool,
+    name: str = "localization",
+    refine: bool = True,
 ) -> Record:
     """The localization tables (:class:`LocalizationReport`'s record), kept in
-    ``runs/localization.json`` under the models' content."""
-    path = runs / "localization.json"
+    ``runs/<name>.json`` under the models' content (no classifier: the descriptor's alone;
+    ``refine``: the coarse-to-fine pose table too)."""
+    path = runs / f"{name}.json"
     key = {  # the models' content: a retrained model at the same path is another key
-        "classifier": file_digest(classifier),
+        "classifier": file_digest(classifier) if classifier is not None else None,
         "descriptor": file_digest(descriptor),
         "every": config.localize_every,
+        "refine": refine,
     }
     if path.exists() and (saved := read_json(path)).get("key") == key:
         return dict(saved["report"])
@@ -133,7 +137,7 @@ def localization(
         classifier=classifier,
         descriptor=descriptor,
         index=index,
-        config=LocalizeConfig(every=config.localize_every, refine=True, refine_queries=10),
+        config=LocalizeConfig(every=config.localize_every, refine=refine, refine_queries=10),
         device=config.device,
         progress=progress,
     )

@@ -116,8 +116,8 @@ def sweep_figures(sweeps: Mapping[str, PairSweeps], figs: Path) -> list[Path]:
     return out
 
 
-def recall_figures(localization: Mapping[str, Any], figs: Path) -> list[Path]:
-    """Retrieval recall@N within 5 m, one figure per query set."""
+def recall_figures(localization: Mapping[str, Any], figs: Path, prefix: str = "") -> list[Path]:
+    """Retrieval recall@N within 5 m, one figure per query set (``figs/<prefix>recall_*``)."""
     out = []
     for qset, results in localization.get("recall", {}).items():
         radius = "5"
@@ -125,13 +125,13 @@ def recall_figures(localization: Mapping[str, Any], figs: Path) -> list[Path]:
         if not series:
             continue
         n = list(range(1, len(next(iter(series.values()))) + 1))
-        path = figs / f"recall_{qset.replace(' ', '_')}.png"
+        path = figs / f"{prefix}recall_{qset.replace(' ', '_')}.png"
         plot_series(
             n,
             {k: [100 * v for v in vals] for k, vals in series.items()},
             xlabel="N",
             ylabel="recall@N within 5 m [%]",
-            title=f"queries: {qset}",
+            title=f"queries: {qset}{' (tall band)' if prefix else ''}",
             path=path,
         )
         out.append(path)

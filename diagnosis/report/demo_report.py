@@ -234,15 +234,29 @@ def descriptor_curve_table(rows: list[dict[str, float]]) -> Table:
 
 
 def _localization_section(r: ReportInputs) -> Section:
-    return Section(
-        "Localization",
-        text=[
-            "Classifier top-1 and retrieval recall on the held-out traversal of the map "
-            "season and on the other seasons; the diagnosis can be no better than this."
-        ],
-        tables=_localization_tables(r.metrics.localization),
-        figures=recall_figures(r.metrics.localization, r.figs),
-    )
+    loc = r.metrics.localization
+    text = [
+        "Classifier top-1 and retrieval recall on the held-out traversal of the map "
+        "season and on the other seasons; the diagnosis can be no better than this."
+    ]
+    tables, figures = _localization_tables(loc), recall_figures(loc, r.figs)
+    tall = loc.get("tall_band")
+    if tall:
+        text.append(
+            "Then the localization descriptor: the same scans rasterised up to "
+            f"{tall['z_max_m']:g} m instead of the change band "
+            "(0.5-1.5 m), its own descriptor trained there on the map season "
+            f"(preset {tall['preset']}; polar: a polar BEV whose "
+            "features turn with the scan, pooled over azimuth, so a turned query is the same "
+            "descriptor), beside Scan Context and raw BEV of the same stacks. Seen through "
+            "the change band alone, walls and trunks end at 1.5 m and every learned "
+            "descriptor trails Scan Context, which keeps every height."
+        )
+        tables += [
+            Table(t.header, t.rows, f"tall band: {t.caption}") for t in _localization_tables(tall)
+        ]
+        figures += recall_figures(tall, r.figs, prefix="tall_band_")
+    return Section("Localization", text=text, tables=tables, figures=figures)
 
 
 def _slug(pair: PairResult) -> str:

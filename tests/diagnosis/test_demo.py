@@ -74,6 +74,15 @@ def test_demo_writes_report_metrics_and_figures(demo_run: DemoResult, demo: Path
     assert metrics["multimap"]["maps"] == ["2012-01-22", "2012-03-31", "2012-08-04", "2012-11-17"]
     for a in metrics["truth_agreement"].values():  # registration truth vs exact truth
         assert a["images"] > 0 and a["f1"] > 2 * a["chance_f1"]
+    tall = metrics["localization"]["tall_band"]  # the localization descriptor (issue 17)
+    assert (tall["z_max_m"], tall["preset"]) == (6.0, "polar") and not tall["classifier"]
+    assert set(tall["recall"]) == set(metrics["localization"]["recall"])
+    for results in tall["recall"].values():
+        assert [r["name"] for r in results] == ["descriptor", "raw BEV", "Scan Context"]
+    data = Path(json.loads((demo / "config.json").read_text())["data"])  # the tiny world
+    stacks = json.loads((data / "stacks" / "tall" / "config.json").read_text())
+    assert (stacks["bev"]["z_min_m"], stacks["bev"]["z_max_m"]) == (0.5, 6.0)
+    assert (demo / "figures" / "tall_band_recall_2012-03-31.png").exists()
     assert (demo / "config.json").exists()
     assert len(list((demo / "figures").glob("*.png"))) >= 10
     assert "WI->SP" in summary_text(demo_run.metrics)
@@ -198,3 +207,16 @@ def test_the_demo_descriptor_follows_its_preset_and_logs_curves() -> None:
     assert cpu.lr == 1e-4 and cpu.train.epochs == 2 and not cpu.mining.active
     with pytest.raises(ConfigError, match="descriptor_preset 'fast' is not one of"):
         demo_config(descriptor_preset="fast")
+
+
+def test_the_localization_descriptor_has_its_own_preset_epochs_and_band() -> None:
+    from diagnosis.demo import descriptor_train_config
+
+    polar = descriptor_train_config(demo_config(), localization=True)
+    assert polar.model.backbone == "polar" and polar.train.epochs == 3
+    assert descriptor_train_config(demo_config("quick"), localization=True).train.epochs == 1
+    assert demo_config().tall_band().bev(0.5).z_max_m == 6.0
+    with pytest.raises(ConfigError, match="localization_preset 'fast' is not one of"):
+        demo_config(localization_preset="fast")
+    with pytest.raises(ConfigError, match="localization_z_max_m 0.3: .*z_min_m < z_max_m"):
+        demo_config(localization_z_max_m=0.3)

@@ -45,6 +45,12 @@ class PreprocessConfig:
     preset: str = param("cpu", "BEV preset: cpu (128 px, 0.6 m), wide (256, 0.3), fine (256, 0.05)")
     size: int | None = param(None, "image side [px] (default: the preset's)", ">= 1")
     resolution_m: float | None = param(None, "pixel size [m] (default: the preset's)", "> 0")
+    z_min_m: float | None = param(
+        None, "lowest height above ground kept [m] (default: the preset's)"
+    )
+    z_max_m: float | None = param(
+        None, "highest height above ground kept [m] (default: the preset's)"
+    )
     height_offset_m: float | None = param(
         None,
         "sensor z -> height above ground [m] (default: simulator body height, KITTI "
@@ -60,7 +66,12 @@ class PreprocessConfig:
 
     def bev(self, height_offset_m: float) -> BEVConfig:
         """The BEV configuration: the preset with the fields given here (validated)."""
-        given = {"size": self.size, "resolution_m": self.resolution_m}
+        given = {
+            "size": self.size,
+            "resolution_m": self.resolution_m,
+            "z_min_m": self.z_min_m,
+            "z_max_m": self.z_max_m,
+        }
         overrides = {k: v for k, v in given.items() if v is not None}
         return preset(self.preset, height_offset_m=height_offset_m, **overrides)
 
