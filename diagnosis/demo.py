@@ -139,7 +139,9 @@ class DemoConfig:
             try:
                 self.tall_band()
             except ConfigError as err:
-                raise ConfigError(f"localization_z_max_m {self.localization_z_max_m:g}: {err}")
+                raise ConfigError(
+                    f"localization_z_max_m {self.localization_z_max_m:g}: {err}"
+                ) from err
         if min(self.ms_sweep, default=1) < 1 or min(self.th_sweep, default=1.0) <= 0:
             raise ConfigError(f"ms_sweep {self.ms_sweep} and th_sweep {self.th_sweep} must be > 0")
         bad = [p for p in self.pairs if not all(p.partition(":")[::2])]
