@@ -29,7 +29,7 @@ from diagnosis.change.dsl import STRATEGIES, DSLConfig, run_dsl
 from diagnosis.change.wfm import WFMConfig
 from diagnosis.evidence.baselines import baseline_maps
 from diagnosis.localizer.protocol import Localizer
-from diagnosis.score.protocol import ProtocolConfig, baselines_for, score_maps
+from diagnosis.score.protocol import Baselines, ProtocolConfig, baselines_for, score_maps
 from diagnosis.score.scoring import ScoreConfig, score_detection, truths_for
 from toolkit.core.config import replace, to_dict
 from toolkit.core.io import read_json, write_json
@@ -62,10 +62,21 @@ class PairResult:
     detections: dict[str, Detection] = field(default_factory=dict)
     truths: dict[str, list[CellTruth]] = field(default_factory=dict)
     scores: dict[str, dict[str, Any]] = field(default_factory=dict)  # localizer -> truth -> ..
+    _baselines: dict[str, Baselines] = field(default_factory=dict, repr=False)
 
     @property
     def name(self) -> str:
         return pair_name(self.map_session, self.live_session)
+
+    def baselines(self, stacks: PreprocessResult, truth: str) -> Baselines:
+        """The no-localizer baselines' per-image APs on the live images against ``truth``,
+        computed once per pair: the presets, the learned evidence and the peers all stand
+        beside the same ones (a third of the demo's scoring time was their recomputation)."""
+        if truth not in self._baselines:
+            images = stacks.stacks[self.live_session].float_images(self.image_ids)
+            maps = baseline_maps(torch.from_numpy(images))
+            self._baselines[truth] = baselines_for(maps, self.truths[truth])
+        return self._baselines[truth]
 
 
 def cached_detection(
@@ -166,11 +177,8 @@ def preset_scores(
 
     A preset whose detection is already in ``out`` (same key) is read back, not recomputed.
     """
-    stack = stacks.stacks[pair.live_session]
     truths = pair.truths[truth]
-    base = baselines_for(
-        baseline_maps(torch.from_numpy(stack.float_images(pair.image_ids))), truths
-    )
+    base = pair.baselines(stacks, truth)
     table: dict[str, dict[str, Any]] = {}
     for name, localizer in localizers.items():
         table[name] = {}

@@ -98,10 +98,12 @@ def dufomap_pair(
     wfm: WFMConfig | None = None,
     references: Mapping[str, np.ndarray] | None = None,
     protocol: ProtocolConfig | None = None,
+    baselines: Baselines | None = None,
     progress: bool = False,
 ) -> tuple[Detection, dict[str, Any]]:
     """DUFOMap on live images ``ids`` of a pair (its detection kept in ``out``, reused when
-    up to date) and its figures beside ``references``."""
+    up to date) and its figures beside ``references`` and the no-localizer ``baselines`` of
+    those images (computed here when not given)."""
     from diagnosis.change.dufomap_detect import detect_dufomap
     from diagnosis.evidence.baselines import baseline_maps
 
@@ -110,7 +112,9 @@ def dufomap_pair(
         stacks, live_session, map_session, out, config=config, wfm=wfm, indices=ids,
         overwrite="stale", progress=progress,
     )  # fmt: skip
-    base = baselines_for(baseline_maps(torch.from_numpy(live.float_images(ids))), truths)
+    base = baselines or baselines_for(
+        baseline_maps(torch.from_numpy(live.float_images(ids))), truths
+    )
     fig = peer_figures(
         det, truths, base, live.shape[-1], references=references, config=protocol
     )  # fmt: skip
@@ -150,7 +154,7 @@ def pair_peers(
     _, fig = dufomap_pair(
         stacks, pair.map_session, pair.live_session, pair.image_ids, pair.truths[truth], out,
         config=DUFOMAP_PRESETS[setting], wfm=detect_config.wfm, references=references,
-        progress=progress,
+        baselines=pair.baselines(stacks, truth), progress=progress,
     )  # fmt: skip
     live, maps = stacks.stacks[pair.live_session], stacks.stacks.get(pair.map_session)
 
