@@ -14,8 +14,8 @@ _install_moved()  # old module paths (before the stage sub-packages) import, wit
 _PUBLIC = {
     # the demo
     "run_demo": "diagnosis.demo",
-    "demo_config": "diagnosis.demo_config",
-    "DemoConfig": "diagnosis.demo_config",
+    "demo_config": "diagnosis.demo_settings",
+    "DemoConfig": "diagnosis.demo_settings",
     # the localizers
     "Localizer": "diagnosis.localizer.protocol",
     "train_classifier": "diagnosis.localizer.train_classifier",

@@ -8,7 +8,7 @@ The steps (each skips when its outputs are up to date, so a rerun resumes)::
     -> classifier vs retrieval -> multi-map mutual diagnosis -> report.html + metrics.json
 
 ``run_demo(out, config)`` is what the CLI and the notebooks call; the settings and their
-presets are in :mod:`diagnosis.demo_config`, whose ``DEMO_PRESETS`` hold the full (small world)
+presets are in :mod:`diagnosis.demo_settings`, whose ``DEMO_PRESETS`` hold the full (small world)
 and ``quick`` (tiny world) settings. The steps themselves are in
 :mod:`diagnosis.demo_steps`, what they measure (``metrics.json``) in :mod:`diagnosis.demo_results`,
 the report in :mod:`diagnosis.report.demo_report`.
@@ -28,9 +28,9 @@ import torch
 
 from diagnosis import demo_steps as steps
 from diagnosis.change.compare import comparison_table
-from diagnosis.demo_config import DemoConfig, demo_config
+from diagnosis.demo_settings import DemoConfig, demo_config
 
-# DemoConfig and demo_config live in diagnosis.demo_config; users import them from here too
+# DemoConfig and demo_config live in diagnosis.demo_settings; users import them from here too
 __all__ = ["DemoConfig", "DemoResult", "demo_config", "run_demo"]
 from diagnosis.demo_results import DemoMetrics, PairStudy, PairSweeps, Record
 from diagnosis.demo_steps import demo_world, multimap_record
@@ -243,19 +243,29 @@ def _train(
             progress=progress,
         ),
     )
-    desc_cfg = descriptor_train_config(config)
-    desc = stages.run(
-        "train descriptor",
+    desc = _descriptor_stage(stages, "train descriptor", "descriptor", stacks, runs,
+                             descriptor_train_config(config), progress)  # fmt: skip
+    return clf.best_path, desc
+
+
+def _descriptor_stage(
+    stages: Stages,
+    stage: str,
+    name: str,
+    stacks: PreprocessResult,
+    runs: Path,
+    cfg: DescriptorTrainConfig,
+    progress: bool,
+) -> Path:
+    """Stage ``stage``: a descriptor trained on ``stacks`` into ``runs/<name>-<key>`` (resumed
+    or skipped when there); its best checkpoint."""
+    run = stages.run(
+        stage,
         lambda: train_descriptor(
-            stacks,
-            keyed(runs, "descriptor", desc_cfg),
-            desc_cfg,
-            resume=True,
-            overwrite="stale",
-            progress=progress,
+            stacks, keyed(runs, name, cfg), cfg, resume=True, overwrite="stale", progress=progress
         ),
     )
-    return clf.best_path, desc.best_path
+    return run.best_path
 
 
 def _tall_band_localization(
@@ -269,21 +279,12 @@ def _tall_band_localization(
         "preprocess (tall band)",
         lambda: preprocess(data, data / "stacks" / "tall", config.tall_band(), progress=progress),
     )
-    desc_cfg = descriptor_train_config(config, localization=True)
-    desc = stages.run(
-        "train localization descriptor",
-        lambda: train_descriptor(
-            tall,
-            keyed(runs, "localization-descriptor", desc_cfg),
-            desc_cfg,
-            resume=True,
-            overwrite="stale",
-            progress=progress,
-        ),
-    )
+    desc = _descriptor_stage(stages, "train localization descriptor", "localization-descriptor",
+                             tall, runs, descriptor_train_config(config, localization=True),
+                             progress)  # fmt: skip
     record = stages.run(
         "evaluate localization (tall band)",
-        lambda: steps.localization(tall, None, desc.best_path, runs, config, progress,
+        lambda: steps.localization(tall, None, desc, runs, config, progress,
                                    name="localization-tall", refine=False),
     )  # fmt: skip
     return {**record, "z_max_m": config.localization_z_max_m, "preset": config.localization_preset}

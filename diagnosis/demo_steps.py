@@ -36,7 +36,7 @@ from toolkit.image.preprocess import PreprocessResult
 from toolkit.learn.training import read_metrics
 
 if TYPE_CHECKING:
-    from diagnosis.demo_config import DemoConfig
+    from diagnosis.demo_settings import DemoConfig
     from toolkit.sim.realism import RealismStats
 
 log = logging.getLogger(__name__)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from diagnosis.demo_config import DemoConfig
+    from diagnosis.demo_settings import DemoConfig
     from toolkit.core.config import add_arguments as add_config
 
     parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder")
