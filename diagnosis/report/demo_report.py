@@ -246,9 +246,9 @@ def _localization_section(r: ReportInputs) -> Section:
             "Then the localization descriptor: the same scans rasterised up to "
             f"{tall['z_max_m']:g} m instead of the change band "
             "(0.5-1.5 m), its own descriptor trained there on the map season "
-            f"(preset {tall['preset']}; polar: a polar BEV whose "
-            "features turn with the scan, pooled over azimuth, so a turned query is the same "
-            "descriptor), beside Scan Context and raw BEV of the same stacks. Seen through "
+            f"(preset {tall['preset']}; the polar one resamples the image about the sensor "
+            "and pools over azimuth, so a turned query gives the same descriptor), beside Scan "
+            "Context and raw BEV of the same stacks: the tables captioned 'tall band'. Seen through "
             "the change band alone, walls and trunks end at 1.5 m and every learned "
             "descriptor trails Scan Context, which keeps every height."
         )

@@ -247,6 +247,8 @@ def _build_stacks(
         done = pool.imap_unordered(_build_one, jobs)
         for name in tqdm(done, total=len(jobs), desc="stacks", disable=not progress):
             log.info("%s: stack written", out / name)
+        pool.close()  # let the workers exit on their own: a terminated spawn pool leaks a
+        pool.join()  # semaphore (Python's resource tracker warns of it at exit)
     return {n: ImageStack(out / n) for n in opened}
 
 
