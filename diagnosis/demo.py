@@ -28,11 +28,8 @@ import torch
 
 from diagnosis import demo_steps as steps
 from diagnosis.change.compare import comparison_table
-from diagnosis.demo_settings import DemoConfig, demo_config
-
-# DemoConfig and demo_config live in diagnosis.demo_settings; users import them from here too
-__all__ = ["DemoConfig", "DemoResult", "demo_config", "run_demo"]
 from diagnosis.demo_results import DemoMetrics, PairStudy, PairSweeps, Record
+from diagnosis.demo_settings import DemoConfig, demo_config
 from diagnosis.demo_steps import demo_world, multimap_record
 from diagnosis.evidence.learn_change import ChangeNetConfig, train_change_net
 from diagnosis.localizer.classifier import ClassifierConfig
@@ -50,6 +47,9 @@ from toolkit.score.metrics import agreement
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
+
+# DemoConfig and demo_config live in diagnosis.demo_settings; users import them from here too
+__all__ = ["DemoConfig", "DemoResult", "demo_config", "run_demo"]
 
 
 @dataclass(frozen=True)
