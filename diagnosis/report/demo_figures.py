@@ -116,8 +116,10 @@ def sweep_figures(sweeps: Mapping[str, PairSweeps], figs: Path) -> list[Path]:
     return out
 
 
-def recall_figures(localization: Mapping[str, Any], figs: Path, prefix: str = "") -> list[Path]:
-    """Retrieval recall@N within 5 m, one figure per query set (``figs/<prefix>recall_*``)."""
+def recall_figures(localization: Mapping[str, Any], figs: Path, label: str = "") -> list[Path]:
+    """Retrieval recall@N within 5 m, one figure per query set; a ``label`` (e.g. "tall band")
+    goes into the titles and, spaces as underscores, before the file names."""
+    prefix = f"{label.replace(' ', '_')}_" if label else ""
     out = []
     for qset, results in localization.get("recall", {}).items():
         radius = "5"
@@ -131,7 +133,7 @@ def recall_figures(localization: Mapping[str, Any], figs: Path, prefix: str = ""
             {k: [100 * v for v in vals] for k, vals in series.items()},
             xlabel="N",
             ylabel="recall@N within 5 m [%]",
-            title=f"queries: {qset}{' (tall band)' if prefix else ''}",
+            title=f"queries: {qset}{f' ({label})' if label else ''}",
             path=path,
         )
         out.append(path)

@@ -255,7 +255,7 @@ def _localization_section(r: ReportInputs) -> Section:
         tables += [
             Table(t.header, t.rows, f"tall band: {t.caption}") for t in _localization_tables(tall)
         ]
-        figures += recall_figures(tall, r.figs, prefix="tall_band_")
+        figures += recall_figures(tall, r.figs, label="tall band")
     return Section("Localization", text=text, tables=tables, figures=figures)
 
 

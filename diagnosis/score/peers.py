@@ -112,11 +112,10 @@ def dufomap_pair(
         stacks, live_session, map_session, out, config=config, wfm=wfm, indices=ids,
         overwrite="stale", progress=progress,
     )  # fmt: skip
-    base = baselines or baselines_for(
-        baseline_maps(torch.from_numpy(live.float_images(ids))), truths
-    )
+    if baselines is None:
+        baselines = baselines_for(baseline_maps(torch.from_numpy(live.float_images(ids))), truths)
     fig = peer_figures(
-        det, truths, base, live.shape[-1], references=references, config=protocol
+        det, truths, baselines, live.shape[-1], references=references, config=protocol
     )  # fmt: skip
     fig["setting"] = det.meta["config"]["dufomap"]
     fig["integrated"] = det.meta.get("integrated")
