@@ -1,0 +1,238 @@
+"""Multi-map diagnosis from evidence restricted to each place's own ground (issue 19).
+
+A query image spans 76.8 m, about twice its place's cell, so the mean evidence over the whole
+image (:func:`diagnosis.change.multimap.evidence_diagnosis`) mixes the change of neighbouring
+places into the query's own. Here every pixel goes to the world through its query's pose and
+takes the place whose cell holds its centre (:meth:`toolkit.image.places.PlaceTable.labels`);
+a (place, map) pair's score gathers only the pixels on that place's ground, from every query
+whose image reaches it, like the truth (:func:`~diagnosis.change.multimap.change_amounts`)
+gathers only the objects whose centre lies in the cell.
+
+The per-pixel evidence of a map is any kind of the registry (``twin-features`` through the
+map's own classifier, ``learned``) against that map's own twins, or (``None``) the raw twin
+pixel difference (:func:`diagnosis.evidence.twin.twin_difference`, a reference that needs no
+localizer). :func:`ground_scores` works on arrays; :func:`ground_evidence` computes one map's
+evidence maps; :func:`ground_diagnosis` gives the place x map :class:`MultiMapResult`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from typing import Literal
+
+import numpy as np
+import torch
+
+from diagnosis.change.multimap import MultiMapConfig, MultiMapResult
+from diagnosis.evidence.registry import EvidenceConfig
+from diagnosis.localizer.protocol import Localizer
+from toolkit.core.config import check_fields, param
+from toolkit.core.errors import ConfigError
+from toolkit.core.geometry import yaw_of
+from toolkit.image.bev import cell_centers
+from toolkit.image.places import PlaceTable
+from toolkit.image.preprocess import PreprocessResult
+from toolkit.image.stacks import ImageStack
+
+
+
+@dataclass(frozen=True)
+class GroundConfig:
+    reduce: Literal["mean", "area", "above"] = param(
+        "mean",
+        "a pair's score from its place's pixels: mean (their mean evidence), area (their summed"
+        " evidence x pixel area per query that sees the place, m^2) or above (the area of"
+        " those above threshold per such query, m^2)",
+    )
+    threshold: float = param(0.5, "above: evidence above which a pixel counts as changed")
+    pixels: Literal["occupied", "all"] = param(
+        "occupied", "pixels counted: occupied in the live image or a twin, or all"
+    )
+    twins: int = param(5, "map twins per query (the evidence's twins)", ">= 1")
+    chunk: int = param(64, "queries per evidence batch (bounds memory)", ">= 1")
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if self.reduce not in ("mean", "area", "above"):
+            raise ConfigError(f"reduce must be mean, area or above (got {self.reduce!r})")
+
+
+def pixel_places(
+    poses: np.ndarray, places: PlaceTable, size: int, resolution_m: float
+) -> np.ndarray:
+    """int64 ``[B, size, size]``: the place of each pixel centre of BEV images taken at
+    ``poses`` (``[B, 4, 4]`` world-from-sensor; heading only, as the images are level),
+    ``-1`` where no place covers it."""
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
+        raise ValueError(f"poses must be [B, 4, 4], got {list(poses.shape)}")
+    xy = cell_centers(size, resolution_m).reshape(-1, 2)  # sensor frame
+    yaw = yaw_of(poses)
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    wx = c * xy[None, :, 0] - s * xy[None, :, 1] + poses[:, None, 0, 3]
+    wy = s * xy[None, :, 0] + c * xy[None, :, 1] + poses[:, None, 1, 3]
+    labels = places.labels(np.stack([wx.ravel(), wy.ravel()], axis=1))
+    return labels.reshape(len(poses), size, size)
+
+
+def ground_scores(
+    evidence: np.ndarray,
+    pixel_place: np.ndarray,
+    counted: np.ndarray,
+    place_ids: np.ndarray,
+    config: GroundConfig,
+    resolution_m: float,
+) -> np.ndarray:
+    """float ``[P]``: per place of ``place_ids``, the ``config.reduce`` of the ``evidence``
+    (float ``[Q, H, W]``) over the ``counted`` pixels (bool ``[Q, H, W]``) whose
+    ``pixel_place`` (int ``[Q, H, W]``, :func:`pixel_places`) is that place; 0 where none.
+
+    ``area`` and ``above`` divide by the queries with a counted pixel on the place (what the
+    map shows of the place once, in m^2, comparable across places seen by few or many
+    queries)."""
+    if evidence.shape != pixel_place.shape or evidence.shape != counted.shape:
+        raise ValueError(
+            f"evidence {list(evidence.shape)}, places {list(pixel_place.shape)} and counted "
+            f"{list(counted.shape)} must have one shape"
+        )
+    place_ids = np.asarray(place_ids, dtype=np.int64)
+    row = np.full(int(max(place_ids.max(initial=-1), pixel_place.max(initial=-1))) + 2, -1)
+    row[place_ids] = np.arange(len(place_ids))
+    rows = np.where(pixel_place >= 0, row[pixel_place.clip(-1)], -1)  # [Q, H, W]
+    keep = counted & (rows >= 0)
+    value = evidence > config.threshold if config.reduce == "above" else evidence
+    total = np.bincount(
+        rows[keep], weights=value[keep].astype(np.float64), minlength=len(place_ids)
+    )
+    if config.reduce == "mean":
+        n = np.bincount(rows[keep], minlength=len(place_ids))
+        return np.where(n > 0, total / np.maximum(n, 1), 0.0)
+    q = np.broadcast_to(np.arange(len(evidence))[:, None, None], evidence.shape)
+    seen = np.unique(rows[keep] * len(evidence) + q[keep]) // len(evidence)
+    views = np.bincount(seen, minlength=len(place_ids))
+    return np.where(views > 0, total * resolution_m**2 / np.maximum(views, 1), 0.0)
+
+
+def ground_evidence(
+    images: torch.Tensor,
+    poses: np.ndarray,
+    map_stack: ImageStack,
+    evidence: EvidenceConfig | None,
+    localizer: Localizer | None = None,
+    config: GroundConfig | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One map's per-pixel evidence against the query ``images`` (float ``[Q, C, H, W]`` at
+    ``poses`` ``[Q, 4, 4]``): ``(evidence float32 [Q, H, W], occupied bool [Q, H, W])``,
+    occupied in the live image or any of the map's ``config.twins`` twins.
+
+    ``evidence``: a registry kind, through ``localizer`` (the map's own, for the kinds that ask
+    one), against the map's own twins; ``None``: the raw twin pixel difference, the smallest
+    over the twins (what one view of the map explains is no change)."""
+    from diagnosis.change.fusion import FusionConfig
+    from diagnosis.evidence.registry import EvidenceInputs, gather_evidence
+    from diagnosis.evidence.twin import stack_twins, twin_difference
+
+    config = config or GroundConfig()
+    if map_stack.bev is None:
+        raise ValueError(f"{map_stack.path}: not a BEV stack; its images have no map twins")
+    if evidence is not None and evidence.twins != config.twins:
+        evidence = replace(evidence, twins=config.twins)
+    maps, occupied = [], []
+    for at in range(0, len(images), config.chunk):
+        live, pose = images[at : at + config.chunk], np.asarray(poses)[at : at + config.chunk]
+        free = evidence is not None and evidence.seen_added > 0
+        view = stack_twins(live, pose, map_stack, config.twins, free=free)
+        if evidence is None:
+            diff = [twin_difference(live, view.views[:, k]) for k in range(config.twins)]
+            maps.append(torch.stack(diff).amin(0))
+        else:
+            h, w = live.shape[-2:]
+            whole = torch.tensor([[0, 0, h, w]]).expand(len(live), 1, 4).clone()
+            x = EvidenceInputs(
+                localizer, live, torch.zeros(len(live), dtype=torch.long), whole, "keep",  # type: ignore[arg-type]
+                view.views, map_stack.bev.resolution_m, twin_free=view.free,
+            )  # fmt: skip
+            maps.append(gather_evidence(x, evidence, FusionConfig()).maps)
+        occupied.append((live.amax(1) > 0) | (view.views.amax(dim=(1, 2)) > 0))
+    return torch.cat(maps).float().numpy(), torch.cat(occupied).numpy()
+
+
+def ground_table(
+    evidence: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    pixel_place: np.ndarray,
+    targets: np.ndarray,
+    resolution_m: float,
+    ground: GroundConfig | None = None,
+    config: MultiMapConfig | None = None,
+    query_set: str = "",
+) -> MultiMapResult:
+    """The place x map result from per-map ``(evidence [Q, H, W], occupied [Q, H, W])``
+    (:func:`ground_evidence`) of queries whose pixels lie on ``pixel_place`` (``[Q, H, W]``)
+    and whose true places are ``targets`` (``[Q]``; the table's rows are the places queried).
+
+    A pair is flagged as in :func:`~diagnosis.change.multimap.evidence_diagnosis` (above
+    ``flag_threshold`` times the largest pair, with ``min_queries``); a query is
+    ``consistent`` with a map when its evidence on its own place's ground is at most the
+    median over maps."""
+    ground, config = ground or GroundConfig(), config or MultiMapConfig()
+    names = list(evidence)
+    if len(names) < 2:
+        raise ConfigError(f"mutual diagnosis needs at least two maps, got {names}")
+    targets = np.asarray(targets, dtype=np.int64)
+    places, counts = np.unique(targets, return_counts=True)
+    table, own = np.zeros((len(places), len(names))), np.zeros((len(targets), len(names)))
+    for j, name in enumerate(names):
+        ev, occupied = evidence[name]
+        counted = occupied if ground.pixels == "occupied" else np.ones_like(occupied)
+        table[:, j] = ground_scores(ev, pixel_place, counted, places, ground, resolution_m)
+        mine = counted & (pixel_place == targets[:, None, None])
+        own[:, j] = (ev * mine).sum((1, 2)) / np.maximum(mine.sum((1, 2)), 1)
+    top = table.max() if table.size else 0.0
+    flagged = [
+        (int(places[k]), names[j])
+        for k in range(len(places))
+        for j in range(len(names))
+        if counts[k] >= config.min_queries and top > 0 and table[k, j] > config.flag_threshold * top
+    ]
+    consistent = own <= np.median(own, axis=1, keepdims=True)
+    return MultiMapResult(names, places, consistent, table, counts, flagged, query_set)
+
+
+def ground_diagnosis(
+    stacks: PreprocessResult,
+    evidence: Mapping[str, tuple[EvidenceConfig | None, Localizer | None]],
+    *,
+    query: str | None = None,
+    ground: GroundConfig | None = None,
+    config: MultiMapConfig | None = None,
+) -> MultiMapResult:
+    """Mutual diagnosis of the maps ``evidence`` names (map session -> its evidence kind and
+    localizer, :func:`ground_evidence`), queried with the held-out traversal of the stacks' map
+    session (or ``query``), scored on each place's own ground (module docstring)."""
+    from diagnosis.localizer.localization import query_sets
+    from toolkit.learn.splits import SplitConfig
+
+    ground = ground or GroundConfig()
+    unknown = sorted(set(evidence) - set(stacks.stacks))
+    if unknown:
+        raise ConfigError(f"no session(s) {unknown} in {stacks.out} ({list(stacks.stacks)})")
+    if len(evidence) < 2:
+        raise ConfigError(f"mutual diagnosis needs at least two maps, got {list(evidence)}")
+    sets = query_sets(stacks, SplitConfig())
+    picked = [q for q in sets if query is None or q.name in (query, f"{query} held-out")]
+    if not picked:
+        raise ConfigError(f"no query set {query!r} in {stacks.out} ({[q.name for q in sets]})")
+    held = picked[0]
+    images = torch.from_numpy(held.stack.float_images(held.indices))
+    poses = held.stack.poses[held.indices]
+    bev = held.stack.bev
+    if bev is None:
+        raise ValueError(f"{held.stack.path}: not a BEV stack; its pixels have no ground")
+    maps = {
+        name: ground_evidence(images, poses, stacks.stacks[name], kind, loc, ground)
+        for name, (kind, loc) in evidence.items()
+    }
+    labels = pixel_places(poses, stacks.places, images.shape[-1], bev.resolution_m)
+    targets = held.stack.places[held.indices]
+    return ground_table(maps, labels, targets, bev.resolution_m, ground, config, held.name)
