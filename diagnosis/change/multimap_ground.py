@@ -36,7 +36,6 @@ from toolkit.image.preprocess import PreprocessResult
 from toolkit.image.stacks import ImageStack
 
 
-
 @dataclass(frozen=True)
 class GroundConfig:
     reduce: Literal["mean", "area", "above"] = param(
