@@ -38,11 +38,12 @@ from toolkit.image.stacks import ImageStack
 
 @dataclass(frozen=True)
 class GroundConfig:
-    reduce: Literal["mean", "area", "above"] = param(
+    reduce: Literal["mean", "area", "above", "union"] = param(
         "mean",
         "a pair's score from its place's pixels: mean (their mean evidence), area (their summed"
-        " evidence x pixel area per query that sees the place, m^2) or above (the area of"
-        " those above threshold per such query, m^2)",
+        " evidence x pixel area per query that sees the place, m^2), above (the area of"
+        " those above threshold per such query, m^2) or union (per world square the mean"
+        " over the queries showing it, summed over the place's squares, m^2)",
     )
     threshold: float = param(0.5, "above: evidence above which a pixel counts as changed")
     pixels: Literal["occupied", "all"] = param(
@@ -53,26 +54,39 @@ class GroundConfig:
 
     def __post_init__(self) -> None:
         check_fields(self)
-        if self.reduce not in ("mean", "area", "above"):
-            raise ConfigError(f"reduce must be mean, area or above (got {self.reduce!r})")
+        if self.reduce not in ("mean", "area", "above", "union"):
+            raise ConfigError(f"reduce must be mean, area, above or union (got {self.reduce!r})")
+
+
+def pixel_world(poses: np.ndarray, size: int, resolution_m: float) -> np.ndarray:
+    """float64 ``[B, size, size, 2]``: world x, y [m] of each pixel centre of BEV images taken
+    at ``poses`` (``[B, 4, 4]`` world-from-sensor; heading only, as the images are level)."""
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
+        raise ValueError(f"poses must be [B, 4, 4], got {list(poses.shape)}")
+    xy = cell_centers(size, resolution_m)[None]  # sensor frame
+    yaw = yaw_of(poses)[:, None, None]
+    c, s = np.cos(yaw), np.sin(yaw)
+    wx = c * xy[..., 0] - s * xy[..., 1] + poses[:, None, None, 0, 3]
+    wy = s * xy[..., 0] + c * xy[..., 1] + poses[:, None, None, 1, 3]
+    return np.stack([wx, wy], axis=-1)
 
 
 def pixel_places(
     poses: np.ndarray, places: PlaceTable, size: int, resolution_m: float
 ) -> np.ndarray:
-    """int64 ``[B, size, size]``: the place of each pixel centre of BEV images taken at
-    ``poses`` (``[B, 4, 4]`` world-from-sensor; heading only, as the images are level),
-    ``-1`` where no place covers it."""
-    poses = np.asarray(poses, dtype=np.float64)
-    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
-        raise ValueError(f"poses must be [B, 4, 4], got {list(poses.shape)}")
-    xy = cell_centers(size, resolution_m).reshape(-1, 2)  # sensor frame
-    yaw = yaw_of(poses)
-    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-    wx = c * xy[None, :, 0] - s * xy[None, :, 1] + poses[:, None, 0, 3]
-    wy = s * xy[None, :, 0] + c * xy[None, :, 1] + poses[:, None, 1, 3]
-    labels = places.labels(np.stack([wx.ravel(), wy.ravel()], axis=1))
-    return labels.reshape(len(poses), size, size)
+    """int64 ``[B, size, size]``: the place of each pixel centre (:func:`pixel_world`), ``-1``
+    where no place covers it."""
+    xy = pixel_world(poses, size, resolution_m)
+    return places.labels(xy.reshape(-1, 2)).reshape(xy.shape[:-1])
+
+
+def pixel_squares(poses: np.ndarray, size: int, resolution_m: float) -> np.ndarray:
+    """int64 ``[B, size, size]``: the world grid square (side ``resolution_m``, one key per
+    square) holding each pixel centre, so pixels of several queries that show the same
+    ground share a key (``reduce="union"``)."""
+    ij = np.floor(pixel_world(poses, size, resolution_m) / resolution_m).astype(np.int64)
+    return ij[..., 0] * (1 << 32) + (ij[..., 1] + (1 << 31))
 
 
 def ground_scores(
@@ -82,6 +96,7 @@ def ground_scores(
     place_ids: np.ndarray,
     config: GroundConfig,
     resolution_m: float,
+    squares: np.ndarray | None = None,
 ) -> np.ndarray:
     """float ``[P]``: per place of ``place_ids``, the ``config.reduce`` of the ``evidence``
     (float ``[Q, H, W]``) over the ``counted`` pixels (bool ``[Q, H, W]``) whose
@@ -89,7 +104,9 @@ def ground_scores(
 
     ``area`` and ``above`` divide by the queries with a counted pixel on the place (what the
     map shows of the place once, in m^2, comparable across places seen by few or many
-    queries)."""
+    queries). ``union`` (needs ``squares``, :func:`pixel_squares`) averages the evidence of
+    each world square over the queries that show it, then sums over the place's squares
+    times their area: the changed area of the ground the queries saw, like the truth's."""
     if evidence.shape != pixel_place.shape or evidence.shape != counted.shape:
         raise ValueError(
             f"evidence {list(evidence.shape)}, places {list(pixel_place.shape)} and counted "
@@ -98,15 +115,24 @@ def ground_scores(
     place_ids = np.asarray(place_ids, dtype=np.int64)
     row = np.full(int(max(place_ids.max(initial=-1), pixel_place.max(initial=-1))) + 2, -1)
     row[place_ids] = np.arange(len(place_ids))
-    rows = np.where(pixel_place >= 0, row[pixel_place.clip(-1)], -1)  # [Q, H, W]
+    rows = row[pixel_place]  # -1 (off every place) reads the spare last entry, -1
     keep = counted & (rows >= 0)
     value = evidence > config.threshold if config.reduce == "above" else evidence
-    total = np.bincount(
-        rows[keep], weights=value[keep].astype(np.float64), minlength=len(place_ids)
-    )
+    weights = value[keep].astype(np.float64)
+    total = np.bincount(rows[keep], weights=weights, minlength=len(place_ids))
     if config.reduce == "mean":
         n = np.bincount(rows[keep], minlength=len(place_ids))
         return np.where(n > 0, total / np.maximum(n, 1), 0.0)
+    if config.reduce == "union":
+        if squares is None or squares.shape != evidence.shape:
+            raise ValueError("reduce union needs the pixels' world squares, one per pixel")
+        pairs, inverse = np.unique(
+            np.stack([rows[keep], squares[keep]]), axis=1, return_inverse=True
+        )
+        inverse = inverse.ravel()
+        mean = np.bincount(inverse, weights=weights) / np.bincount(inverse)
+        area = np.bincount(pairs[0], weights=mean, minlength=len(place_ids))
+        return area * resolution_m**2
     q = np.broadcast_to(np.arange(len(evidence))[:, None, None], evidence.shape)
     seen = np.unique(rows[keep] * len(evidence) + q[keep]) // len(evidence)
     views = np.bincount(seen, minlength=len(place_ids))
@@ -165,10 +191,12 @@ def ground_table(
     ground: GroundConfig | None = None,
     config: MultiMapConfig | None = None,
     query_set: str = "",
+    squares: np.ndarray | None = None,
 ) -> MultiMapResult:
     """The place x map result from per-map ``(evidence [Q, H, W], occupied [Q, H, W])``
     (:func:`ground_evidence`) of queries whose pixels lie on ``pixel_place`` (``[Q, H, W]``)
-    and whose true places are ``targets`` (``[Q]``; the table's rows are the places queried).
+    and whose true places are ``targets`` (``[Q]``; the table's rows are the places queried);
+    ``squares`` (``[Q, H, W]``, :func:`pixel_squares`) for ``reduce="union"``.
 
     A pair is flagged as in :func:`~diagnosis.change.multimap.evidence_diagnosis` (above
     ``flag_threshold`` times the largest pair, with ``min_queries``); a query is
@@ -184,7 +212,7 @@ def ground_table(
     for j, name in enumerate(names):
         ev, occupied = evidence[name]
         counted = occupied if ground.pixels == "occupied" else np.ones_like(occupied)
-        table[:, j] = ground_scores(ev, pixel_place, counted, places, ground, resolution_m)
+        table[:, j] = ground_scores(ev, pixel_place, counted, places, ground, resolution_m, squares)
         mine = counted & (pixel_place == targets[:, None, None])
         own[:, j] = (ev * mine).sum((1, 2)) / np.maximum(mine.sum((1, 2)), 1)
     top = table.max() if table.size else 0.0
@@ -232,6 +260,8 @@ def ground_diagnosis(
         name: ground_evidence(images, poses, stacks.stacks[name], kind, loc, ground)
         for name, (kind, loc) in evidence.items()
     }
-    labels = pixel_places(poses, stacks.places, images.shape[-1], bev.resolution_m)
+    size, res = images.shape[-1], bev.resolution_m
+    labels = pixel_places(poses, stacks.places, size, res)
+    squares = pixel_squares(poses, size, res) if ground.reduce == "union" else None
     targets = held.stack.places[held.indices]
-    return ground_table(maps, labels, targets, bev.resolution_m, ground, config, held.name)
+    return ground_table(maps, labels, targets, res, ground, config, held.name, squares)

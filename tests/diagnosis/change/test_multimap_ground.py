@@ -10,6 +10,7 @@ from diagnosis.change.multimap_ground import (
     ground_scores,
     ground_table,
     pixel_places,
+    pixel_squares,
 )
 from toolkit.core.errors import ConfigError
 from toolkit.image.places import PlaceConfig, PlaceTable
@@ -86,6 +87,31 @@ def test_only_counted_pixels_and_seeing_queries_count() -> None:
         ground_scores(evidence[:1], labels, counted, ids, GroundConfig(), 5.0)
     with pytest.raises(ConfigError, match="reduce must be"):
         GroundConfig(reduce="max")  # type: ignore[arg-type]
+
+
+def test_union_averages_each_square_over_the_queries_that_show_it() -> None:
+    # Queries 0 and 1 show the same ground (one pose), with evidence 1 and 0: each square's
+    # mean is 0.5, so place 3's four squares give 4 x 0.5 x 25 m^2 = 50 m^2, whatever the
+    # number of queries. Query 2, 10 m further along x, has its top rows at x = 17.5, 12.5
+    # (cell ix 1, no place) and its bottom rows at x = 7.5, 2.5: the squares of queries 0
+    # and 1's top rows (places 3 and 2), where it adds evidence 1: their mean becomes 2/3.
+    poses = np.stack([pose(0, 0, 0), pose(0, 0, 0), pose(10, 0, 0)])
+    labels = pixel_places(poses, PLACES, 4, 5.0)
+    squares = pixel_squares(poses, 4, 5.0)
+    assert (squares[0] == squares[1]).all() and (squares[2, 2:] == squares[0, :2]).all()
+    evidence = np.zeros((3, 4, 4), dtype=np.float32)
+    evidence[0] = 1.0
+    counted = np.ones_like(evidence, dtype=bool)
+    ids = np.arange(4)
+    union = GroundConfig(reduce="union")
+    two = ground_scores(evidence[:2], labels[:2], counted[:2], ids, union, 5.0, squares[:2])
+    assert two.tolist() == pytest.approx([50.0] * 4)
+    evidence[2] = 1.0
+    three = ground_scores(evidence, labels, counted, ids, union, 5.0, squares)
+    # places 2 and 3: four squares each at (1 + 0 + 1) / 3; places 0 and 1 still 0.5 each.
+    assert three.tolist() == pytest.approx([50.0, 50.0, 100 * 2 / 3, 100 * 2 / 3])
+    with pytest.raises(ValueError, match="union needs"):
+        ground_scores(evidence, labels, counted, ids, union, 5.0)
 
 
 def test_table_blames_the_map_whose_own_place_changed() -> None:
