@@ -103,13 +103,25 @@ RECIPE: dict[str, Any] = {
 #: Turn invariant, but 10-12 points behind the recipe across seasons: not the demo's default.
 POLAR_MODEL: dict[str, Any] = {"backbone": "polar", "pooling": "azimuth", "width": 16}
 
+#: A descriptor that only localizes (the demo's localization descriptor on its tall stacks):
+#: ``polar`` without the diagnosis' window masks (it is never asked a masked query), with
+#: shifts up to 8 px (4.8 m: a footpath beside the map's road) and training pairs up to 5 m
+#: apart (BEVPlace++'s positive radius). Chosen on the hard world seed 2 (issue 17), measured
+#: once on seed 3 and the plain world: see the README, "Place recognition".
+LOCALIZATION: dict[str, Any] = {
+    "model": POLAR_MODEL,
+    "augment": {"mask_probability": 0.0, "shift_px": 8.0},
+    "pairs": {"d_lambda_m": 5.0},
+}
+
 #: Named presets (nested overrides of the defaults). ``paper``: seed 002's choices (VGG16, the
 #: raw-cosine ratio anchored on originals only, every other sample a negative, loss weights
 #: 0.1, d_lambda 0.5 m); ``self`` / ``self+desc``: the loss ablations; ``cpu``: the default network at
 #: 5x the paper's learning rate, which converges in the few epochs a CPU affords (on the tiny
 #: world 1e-3 collapsed every descriptor onto one direction within two steps); ``recipe``,
 #: ``long``: the recipe above; ``conlocgan``: the recipe with seed 002's three losses;
-#: ``polar``: the recipe with the yaw-invariant polar design.
+#: ``polar``: the recipe with the yaw-invariant polar design; ``localization``: ``polar`` tuned
+#: to localize only (above).
 PRESETS: dict[str, dict[str, Any]] = {
     "default": {},
     "cpu": {"lr": 1e-4, "lr_step_epochs": 10},
@@ -135,6 +147,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "long": _merge(RECIPE, {"train": {"epochs": 15}, "lr_step_epochs": 8, "val_radius_m": 2.0}),
     "conlocgan": _merge(RECIPE, {"loss": {"losses": "full"}}),
     "polar": _merge(RECIPE, {"model": POLAR_MODEL}),
+    "localization": _merge(RECIPE, LOCALIZATION),
 }
 
 
