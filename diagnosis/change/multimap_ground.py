@@ -39,7 +39,9 @@ from toolkit.image.stacks import ImageStack
 @dataclass(frozen=True)
 class GroundConfig:
     reduce: Literal["mean", "area", "above", "union"] = param(
-        "mean",
+        # seed 0, twin-features, occupied: union AP 0.685 / area 0.572 / mean 0.512 / the
+        # whole-image mean 0.473 (positive rate 0.50); truth pixels as evidence: 0.98 / 0.97 / 0.97
+        "union",
         "a pair's score from its place's pixels: mean (their mean evidence), area (their summed"
         " evidence x pixel area per query that sees the place, m^2), above (the area of"
         " those above threshold per such query, m^2) or union (per world square the mean"
@@ -47,7 +49,10 @@ class GroundConfig:
     )
     threshold: float = param(0.5, "above: evidence above which a pixel counts as changed")
     pixels: Literal["occupied", "all"] = param(
-        "occupied", "pixels counted: occupied in the live image or a twin, or all"
+        # seed 0, twin-features, union: occupied AP 0.685, all 0.505 (the features' bilinear
+        # spread into empty pixels counts empty ground as changed)
+        "occupied",
+        "pixels counted: occupied in the live image or a twin, or all",
     )
     twins: int = param(5, "map twins per query (the evidence's twins)", ">= 1")
     chunk: int = param(64, "queries per evidence batch (bounds memory)", ">= 1")

@@ -60,7 +60,8 @@ def test_evidence_on_one_place_scores_only_that_place() -> None:
     above = GroundConfig(reduce="above", threshold=0.9)  # 0.8 is not above 0.9
     assert ground_scores(evidence, labels, counted, ids, above, 5.0).tolist() == [0, 0, 0, 0]
     # Rows follow place_ids, not the label order; a place no pixel reaches scores 0.
-    some = ground_scores(evidence, labels, counted, np.array([2, 7]), GroundConfig(), 5.0)
+    by_mean = GroundConfig(reduce="mean")
+    some = ground_scores(evidence, labels, counted, np.array([2, 7]), by_mean, 5.0)
     assert some.tolist() == pytest.approx([0.8, 0.0])
 
 
@@ -73,7 +74,8 @@ def test_only_counted_pixels_and_seeing_queries_count() -> None:
     counted = np.zeros((2, 4, 4), dtype=bool)
     counted[0, 0, 0] = True
     ids = np.arange(4)
-    assert ground_scores(evidence, labels, counted, ids, GroundConfig(), 5.0)[3] == 1.0
+    mean = GroundConfig(reduce="mean")
+    assert ground_scores(evidence, labels, counted, ids, mean, 5.0)[3] == 1.0
     area = ground_scores(evidence, labels, counted, ids, GroundConfig(reduce="area"), 5.0)
     assert area.tolist() == pytest.approx([0, 0, 0, 25.0])
     counted[1, 0, 0] = True  # a second seeing query halves the per-query area
@@ -123,7 +125,8 @@ def test_table_blames_the_map_whose_own_place_changed() -> None:
     occupied = np.ones((2, 4, 4), dtype=bool)
     ev_b = (labels == 3).astype(np.float32)
     maps = {"a": (np.zeros_like(ev_b), occupied), "b": (ev_b, occupied)}
-    out = ground_table(maps, labels, np.array([3, 0]), 5.0, query_set="a held-out")
+    mean = GroundConfig(reduce="mean")
+    out = ground_table(maps, labels, np.array([3, 0]), 5.0, mean, query_set="a held-out")
     assert out.maps == ["a", "b"] and out.places.tolist() == [0, 3]
     assert out.inconsistency.tolist() == [[0.0, 0.0], [0.0, 1.0]]
     assert out.counts.tolist() == [1, 1] and out.query_session == "a"
@@ -135,7 +138,8 @@ def test_table_blames_the_map_whose_own_place_changed() -> None:
 
 def test_ground_diagnosis_on_the_tiny_world(tiny_stacks: Path) -> None:
     """The raw twin difference (no network) against each map's own twins, end to end: a
-    table of the queried places x maps, each pixel evidence in [0, 1] averaged."""
+    table of the queried places x maps; by the default union, each an area of evidence in
+    [0, 1] over the ground seen, so at most the place's cell."""
     from diagnosis.change.multimap_ground import ground_diagnosis
     from toolkit.image.preprocess import open_stacks
 
@@ -145,7 +149,9 @@ def test_ground_diagnosis_on_the_tiny_world(tiny_stacks: Path) -> None:
     assert out.maps == maps and out.query_set.endswith("held-out")
     assert out.inconsistency.shape == (len(out.places), 3) and len(out.places) > 0
     assert np.isfinite(out.inconsistency).all()
-    assert ((out.inconsistency >= 0) & (out.inconsistency <= 1)).all()
+    cell_m2 = stacks.places.config.cell_m**2
+    assert ((out.inconsistency >= 0) & (out.inconsistency <= cell_m2)).all()
+    assert out.inconsistency.max() > 0
     assert out.consistent.shape == (out.counts.sum(), 3)
     with pytest.raises(ConfigError, match="no session"):
         ground_diagnosis(stacks, {"nowhere": (None, None), maps[0]: (None, None)})
