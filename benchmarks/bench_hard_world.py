@@ -1,13 +1,18 @@
 """Place recognition on the plain trajectories and the hard ones, side by side (issue 17).
 
 Usage: ``python benchmarks/bench_hard_world.py [--seeds 0 2] [--worlds plain hard]
-[--every 2] [--yaw 0 0.5] [--root /tmp/hard-world/bench] [--keep-scans]``
+[--every 2] [--yaw 0 0.5] [--preset recipe] [--epochs 5] [--z-max-m Z]
+[--root /tmp/hard-world/bench] [--keep-scans]``
+
+The localization descriptor of the README's hard-world table (tall stacks, its own preset, no
+classifier): ``--worlds hard --seeds 2 3 --z-max-m 6 --preset localization --yaw``.
 
 For each world (``plain``: every traversal drives the whole route forward, 1-2 m apart, the
 small world before issue 17; ``hard``: the hard-world options of ``toolkit.sim.variants`` as
 ``HARD`` below sets them) and seed, as the demo does it: simulate the small world, preprocess,
 train the place classifier (the demo's 6 epochs, every 2nd map image; once per ``--yaw``
-probability of the random-yaw augmentation) and the descriptor (the demo's recipe), index the
+probability of the random-yaw augmentation) and the descriptor (``--preset`` at ``--epochs``;
+the stacks keep heights up to ``--z-max-m``, default the change band's), index the
 map season, then per query set (the map season's held-out traversal, each query season, every
 ``--every``-th image in a place class):
 
@@ -53,8 +58,9 @@ from retrieval.baselines import (
 from retrieval.evaluate import default_exclusion, recall_at_n
 from retrieval.localizer import RetrievalLocalizer
 from retrieval.train import descriptor_config, train_descriptor
+from retrieval.train_config import PRESETS
 from toolkit.datasets import open_session
-from toolkit.image.preprocess import preprocess
+from toolkit.image.preprocess import PreprocessConfig, preprocess
 from toolkit.learn.augment import rotate_yaw
 from toolkit.learn.training import TrainConfig
 from toolkit.score.bootstrap import paired_bootstrap
@@ -100,13 +106,13 @@ def interval(values: np.ndarray) -> dict[str, float]:
 
 
 def train(
-    stacks: Any, run: Path, seed: int, yaws: list[float], step: str = "all"
+    stacks: Any, run: Path, seed: int, args: argparse.Namespace, step: str = "all"
 ) -> tuple[dict[float, Path], Path | None]:
-    """The demo's classifier (once per yaw probability) and descriptor: best checkpoints
-    (``step``: only the classifiers or only the descriptor)."""
+    """The demo's classifier (once per yaw probability) and the descriptor of ``--preset``:
+    best checkpoints (``step``: only the classifiers or only the descriptor)."""
     base = ClassifierConfig()
     clfs = {}
-    for p in yaws if step in ("all", "classifier") else []:
+    for p in args.yaw if step in ("all", "classifier") else []:
         cfg = replace(
             base,
             train=TrainConfig(epochs=6, seed=seed),
@@ -118,9 +124,9 @@ def train(
         clfs[p] = fit.best_path
     if step == "classifier":
         return clfs, None
-    desc_cfg = descriptor_config("cpu", train={"epochs": 2, "seed": seed},
+    desc_cfg = descriptor_config(args.preset, train={"epochs": args.epochs, "seed": seed},
                                  split={"train_every": 2})  # fmt: skip
-    desc = train_descriptor(stacks, run / "descriptor", desc_cfg, resume=True,
+    desc = train_descriptor(stacks, run / f"descriptor-{args.preset}", desc_cfg, resume=True,
                             overwrite="stale", progress=False)  # fmt: skip
     return clfs, desc.best_path
 
@@ -196,14 +202,17 @@ def run_world(name: str, seed: int, args: argparse.Namespace) -> dict[str, Any] 
         data = root / "data"
         sim = simulate(data, args.size, seed, config=cfg, progress=False)
         sim_s, skipped = time.perf_counter() - started, bool(sim.skipped)
-    stacks = preprocess(data, root / "stacks", progress=False)
+    band = PreprocessConfig() if args.z_max_m is None else PreprocessConfig(z_max_m=args.z_max_m)
+    tag = "" if args.z_max_m is None else f"-z{args.z_max_m:g}"
+    stacks = preprocess(data, root / f"stacks{tag}", band, progress=False)
+    runs = root / f"runs{tag}"
     if args.step != "all":  # one step of a world run in parallel processes
         if args.step != "preprocess":
-            train(stacks, root / "runs", seed, args.yaw, args.step)
+            train(stacks, runs, seed, args, args.step)
         return None
-    clfs, desc = train(stacks, root / "runs", seed, args.yaw)
+    clfs, desc = train(stacks, runs, seed, args)
     assert desc is not None
-    sets = evaluate(stacks, clfs, desc, root / "runs", args.every)
+    sets = evaluate(stacks, clfs, desc, runs, args.every)
     world = World(cfg, seed)
     kinds = {
         (s, k): t.variant for s, trips in world.traversals.items() for k, t in enumerate(trips)
@@ -238,7 +247,26 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 2])
     parser.add_argument("--worlds", nargs="+", default=["plain", "hard"])
     parser.add_argument("--every", type=int, default=2)
-    parser.add_argument("--yaw", type=float, nargs="+", default=[0.0, 0.5])
+    parser.add_argument(
+        "--yaw",
+        type=float,
+        nargs="*",
+        default=[0.0, 0.5],
+        help="the classifier's random-yaw probabilities (none: no classifier)",
+    )
+    parser.add_argument(
+        "--preset",
+        default="recipe",
+        choices=sorted(PRESETS),
+        help="the descriptor's training preset",
+    )
+    parser.add_argument("--epochs", type=int, default=5, help="the descriptor's epochs")
+    parser.add_argument(
+        "--z-max-m",
+        type=float,
+        default=None,
+        help="the stacks keep heights up to this [m] (default: the change band)",
+    )
     parser.add_argument("--root", type=Path, default=Path("/tmp/hard-world/bench"))
     parser.add_argument("--keep-scans", action="store_true")
     parser.add_argument("--size", default="small", help="world size (tiny: a smoke test)")
@@ -255,7 +283,8 @@ def main() -> None:
     results = json.loads(path.read_text()) if path.exists() else {}
     for seed in args.seeds:
         for name in args.worlds:
-            key = f"{name} seed {seed}"
+            band = "" if args.z_max_m is None else f", 0.5-{args.z_max_m:g} m"
+            key = f"{name} seed {seed}, {args.preset}{band}"
             record = run_world(name, seed, args)
             if record is None:
                 continue
