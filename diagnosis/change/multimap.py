@@ -36,6 +36,7 @@ from toolkit.image.preprocess import PREPROCESS_KIND, PreprocessResult, open_sta
 from toolkit.score.ap import average_precision
 
 if TYPE_CHECKING:
+    from diagnosis.localizer.localization import QuerySet
     from toolkit.sim import WorldTruth
 
 #: The run-folder kind of ``mapdiag multimap``'s output (:func:`multimap_run`).
@@ -193,17 +194,11 @@ def diagnose_maps(
         finetune_epochs: epochs of each fine-tuning.
     """
     from diagnosis.localizer.classifier import ClassifierLocalizer
-    from diagnosis.localizer.localization import query_sets
     from diagnosis.localizer.maps import classifier_for_session
-    from toolkit.learn.splits import SplitConfig
 
     stacks = stacks if isinstance(stacks, PreprocessResult) else open_stacks(stacks)
     names = _sessions(stacks, sessions)
-    sets = query_sets(stacks, SplitConfig())
-    picked = [q for q in sets if query is None or q.name in (query, f"{query} held-out")]
-    if not picked:
-        raise ConfigError(f"no query set {query!r} in {stacks.out} ({[q.name for q in sets]})")
-    held_out = picked[0]
+    held_out = held_out_queries(stacks, query)
     locs: dict[str, Localizer] = {}
     for session in names:
         path = classifier_for_session(
@@ -238,18 +233,12 @@ def evidence_diagnosis(
     from diagnosis.change.fusion import FusionConfig
     from diagnosis.evidence.registry import EvidenceConfig, EvidenceInputs, gather_evidence
     from diagnosis.evidence.twin import stack_twins
-    from diagnosis.localizer.localization import query_sets
-    from toolkit.learn.splits import SplitConfig
 
     config = config or MultiMapConfig()
     names = _sessions(stacks, list(models))
     if len(names) < 2:
         raise ConfigError(f"mutual diagnosis needs at least two maps, got {names}")
-    sets = query_sets(stacks, SplitConfig())
-    picked = [q for q in sets if query is None or q.name in (query, f"{query} held-out")]
-    if not picked:
-        raise ConfigError(f"no query set {query!r} in {stacks.out} ({[q.name for q in sets]})")
-    held = picked[0]
+    held = held_out_queries(stacks, query)
     images = torch.from_numpy(held.stack.float_images(held.indices))
     poses, targets = held.stack.poses[held.indices], held.stack.places[held.indices]
     _, h, w = images.shape[1:]
@@ -266,15 +255,41 @@ def evidence_diagnosis(
     table = np.zeros((len(places), len(names)))
     np.add.at(table, inverse, score)
     table /= counts[:, None]
+    flagged = flag_relative(table, places, counts, names, config)
+    consistent = score <= np.median(score, axis=1, keepdims=True)
+    return MultiMapResult(names, places, consistent, table, counts, flagged, held.name)
+
+
+def held_out_queries(stacks: PreprocessResult, query: str | None = None) -> QuerySet:
+    """The query set ``query`` of the stacks (the map session's name means its held-out
+    part); by default the map session's held-out traversal, which no classifier trained on."""
+    from diagnosis.localizer.localization import query_sets
+    from toolkit.learn.splits import SplitConfig
+
+    sets = query_sets(stacks, SplitConfig())
+    picked = [q for q in sets if query is None or q.name in (query, f"{query} held-out")]
+    if not picked:
+        raise ConfigError(f"no query set {query!r} in {stacks.out} ({[q.name for q in sets]})")
+    return picked[0]
+
+
+def flag_relative(
+    table: np.ndarray,
+    places: np.ndarray,
+    counts: np.ndarray,
+    names: Sequence[str],
+    config: MultiMapConfig,
+) -> list[tuple[int, str]]:
+    """The (place, map) pairs of an evidence table ``[P, N]`` above ``flag_threshold`` times
+    its largest pair (evidence has no fixed scale, unlike an inconsistency rate), at places
+    with at least ``min_queries`` queries (``counts [P]``)."""
     top = table.max() if table.size else 0.0
-    flagged = [
+    return [
         (int(places[k]), names[j])
         for k in range(len(places))
         for j in range(len(names))
         if counts[k] >= config.min_queries and top > 0 and table[k, j] > config.flag_threshold * top
     ]
-    consistent = score <= np.median(score, axis=1, keepdims=True)
-    return MultiMapResult(names, places, consistent, table, counts, flagged, held.name)
 
 
 def _sessions(stacks: PreprocessResult, sessions: Sequence[str] | None) -> list[str]:

@@ -24,7 +24,12 @@ from typing import Literal
 import numpy as np
 import torch
 
-from diagnosis.change.multimap import MultiMapConfig, MultiMapResult
+from diagnosis.change.multimap import (
+    MultiMapConfig,
+    MultiMapResult,
+    flag_relative,
+    held_out_queries,
+)
 from diagnosis.evidence.registry import EvidenceConfig
 from diagnosis.localizer.protocol import Localizer
 from toolkit.core.config import check_fields, param
@@ -203,8 +208,8 @@ def ground_table(
     and whose true places are ``targets`` (``[Q]``; the table's rows are the places queried);
     ``squares`` (``[Q, H, W]``, :func:`pixel_squares`) for ``reduce="union"``.
 
-    A pair is flagged as in :func:`~diagnosis.change.multimap.evidence_diagnosis` (above
-    ``flag_threshold`` times the largest pair, with ``min_queries``); a query is
+    A pair is flagged relative to the largest
+    (:func:`~diagnosis.change.multimap.flag_relative`); a query is
     ``consistent`` with a map when its evidence on its own place's ground is at most the
     median over maps."""
     ground, config = ground or GroundConfig(), config or MultiMapConfig()
@@ -220,13 +225,7 @@ def ground_table(
         table[:, j] = ground_scores(ev, pixel_place, counted, places, ground, resolution_m, squares)
         mine = counted & (pixel_place == targets[:, None, None])
         own[:, j] = (ev * mine).sum((1, 2)) / np.maximum(mine.sum((1, 2)), 1)
-    top = table.max() if table.size else 0.0
-    flagged = [
-        (int(places[k]), names[j])
-        for k in range(len(places))
-        for j in range(len(names))
-        if counts[k] >= config.min_queries and top > 0 and table[k, j] > config.flag_threshold * top
-    ]
+    flagged = flag_relative(table, places, counts, names, config)
     consistent = own <= np.median(own, axis=1, keepdims=True)
     return MultiMapResult(names, places, consistent, table, counts, flagged, query_set)
 
@@ -242,20 +241,13 @@ def ground_diagnosis(
     """Mutual diagnosis of the maps ``evidence`` names (map session -> its evidence kind and
     localizer, :func:`ground_evidence`), queried with the held-out traversal of the stacks' map
     session (or ``query``), scored on each place's own ground (module docstring)."""
-    from diagnosis.localizer.localization import query_sets
-    from toolkit.learn.splits import SplitConfig
-
     ground = ground or GroundConfig()
     unknown = sorted(set(evidence) - set(stacks.stacks))
     if unknown:
         raise ConfigError(f"no session(s) {unknown} in {stacks.out} ({list(stacks.stacks)})")
     if len(evidence) < 2:
         raise ConfigError(f"mutual diagnosis needs at least two maps, got {list(evidence)}")
-    sets = query_sets(stacks, SplitConfig())
-    picked = [q for q in sets if query is None or q.name in (query, f"{query} held-out")]
-    if not picked:
-        raise ConfigError(f"no query set {query!r} in {stacks.out} ({[q.name for q in sets]})")
-    held = picked[0]
+    held = held_out_queries(stacks, query)
     images = torch.from_numpy(held.stack.float_images(held.indices))
     poses = held.stack.poses[held.indices]
     bev = held.stack.bev
