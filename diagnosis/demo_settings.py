@@ -18,7 +18,7 @@ NCLT_PAIRS = ("2012-01-22:2012-03-31", "2012-03-31:2012-08-04", "2012-08-04:2012
 
 @dataclass(frozen=True)
 class DemoConfig:
-    size: str = param("small", "synthetic world size: tiny, small, full")
+    size: str = param("small", "synthetic world size: tiny, small, small-hard, full")
     seed: int = param(0, "seed of the world and of every model", ">= 0")
     data: str = param(
         "", "an existing dataset root to run on: a simulated world, or an NCLT-layout folder"
