@@ -175,7 +175,8 @@ def preset_scores(
     """localizer -> preset -> the protocol's figures (:mod:`diagnosis.score.protocol`: beside random
     and the best no-localizer baseline, with bootstrap intervals) on the pair's live images.
 
-    A preset whose detection is already in ``out`` (same key) is read back, not recomputed.
+    A preset whose detection is already in ``out`` (same key) is read back, not recomputed;
+    one with the settings the pair was diagnosed with is that detection.
     """
     truths = pair.truths[truth]
     base = pair.baselines(stacks, truth)
@@ -183,10 +184,14 @@ def preset_scores(
     for name, localizer in localizers.items():
         table[name] = {}
         for preset, cfg in presets.items():
-            det = cached_detection(
-                localizer, stacks, pair.live_session, cfg, Path(out) / name / f"preset-{preset}",
-                indices=pair.image_ids, map_session=pair.map_session, progress=progress,
-            )  # fmt: skip
+            det = pair.detections.get(name)
+            same = det is not None and np.array_equal(det.image_ids, pair.image_ids)
+            if det is None or not same or det.meta.get("config") != to_dict(cfg):
+                det = cached_detection(
+                    localizer, stacks, pair.live_session, cfg,
+                    Path(out) / name / f"preset-{preset}", indices=pair.image_ids,
+                    map_session=pair.map_session, progress=progress,
+                )  # fmt: skip
             table[name][preset] = score_maps(
                 det.maps, truths, base, values=det.values, windows=det.windows,
                 mode=det.mode, config=protocol,  # type: ignore[arg-type]

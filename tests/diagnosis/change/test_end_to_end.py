@@ -3,6 +3,7 @@ the best detector that needs no localizer, and than seed 001's literal settings.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -21,7 +22,7 @@ MAP, LIVE = "2012-01-22", "2012-03-31"
 
 
 @pytest.fixture(scope="module")
-def figures(tiny_world: Path, tmp_path_factory: pytest.TempPathFactory) -> dict:
+def run(tiny_world: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     stacks = open_stacks(tiny_world / "stacks" / "cpu")
     out = tmp_path_factory.mktemp("change-detection")
     cfg = replace(ClassifierConfig(width=16), train=TrainConfig(epochs=3, device="cpu", seed=0))
@@ -31,10 +32,23 @@ def figures(tiny_world: Path, tmp_path_factory: pytest.TempPathFactory) -> dict:
     paper = replace(default, wfm=wfm_preset("paper", windows=16))
     pair = diagnose_pair(stacks, localizers, MAP, LIVE, out / "pair", detect_config=default,
                          truth_kinds=("exact",), progress=False)  # fmt: skip
-    return preset_scores(
+    return out / "pair", preset_scores(
         stacks, localizers, pair, out / "pair", {"default": default, "paper": paper},
         protocol=ProtocolConfig(resamples=200),
     )["classifier"]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def figures(run: tuple[Path, dict]) -> dict:
+    return run[1]
+
+
+def test_a_preset_with_the_diagnosis_settings_is_that_detection(run: tuple[Path, dict]) -> None:
+    folder, figures = run
+    assert not (folder / "classifier" / "preset-default").exists()  # not detected again
+    assert (folder / "classifier" / "preset-paper" / "maps.npy").exists()
+    scores = json.loads((folder / "classifier" / "scores_wfm.json").read_text())
+    assert figures["default"]["cell"]["all"]["map"] == pytest.approx(scores["exact"]["cell"]["map"])
 
 
 def test_default_beats_random_the_trivial_baseline_and_the_paper(figures: dict) -> None:
