@@ -13,6 +13,14 @@ map's own classifier, ``learned``) against that map's own twins, or (``None``) t
 pixel difference (:func:`diagnosis.evidence.twin.twin_difference`, a reference that needs no
 localizer). :func:`ground_scores` works on arrays; :func:`ground_evidence` computes one map's
 evidence maps; :func:`ground_diagnosis` gives the place x map :class:`MultiMapResult`.
+
+Measured against :func:`~diagnosis.change.multimap.score_against_truth` (positive rate 0.50;
+the bar is 0.75), ``twin-features`` through each map's own classifier, ``union`` over
+occupied pixels: AP 0.685 on seed 0 (where it was picked), 0.681 on seed 2, beside 0.47 /
+0.62 for the same evidence's whole-image mean. The reduction is not what limits it: the
+truth's own pixels as evidence score 0.98. The evidence is: it finds the changed cars
+(their pixels' evidence 2.5-3.7x the unchanged pixels') but not the changed tree crowns,
+half the truth's area (no higher than unchanged).
 """
 
 from __future__ import annotations
