@@ -5,7 +5,11 @@ What every training run gets from here: one ``set_seed``; ``--device auto|cpu|cu
 split over ranks, so 1 and N processes see the same samples per step; data order and
 augmentation drawn from ``(seed, epoch)`` alone, so resuming at an epoch boundary reproduces an
 uninterrupted run exactly; a progress bar with running losses; ``metrics.csv`` per epoch; an
-atomic ``last`` checkpoint every epoch and a ``best`` one chosen on a validation metric.
+atomic ``last`` checkpoint every epoch and a ``best`` one chosen on a validation metric, a tie
+going to the later epoch: a validation at its ceiling (a descriptor's map-season R@1 of 1.0
+from the first epochs) says nothing of the epochs that tie, and the later one has trained
+longer (issue 17, the localization descriptor: the last of the tied epochs localized as well
+or better in every run measured, by up to 7 points, than the first).
 
 The run folder is a run folder (:mod:`toolkit.core.runfolder`) keyed by :func:`run_key` of the
 checkpoint header (the comparable config, what the inputs must match, the training data's
@@ -275,7 +279,7 @@ def fit(
     be, hold or sit inside the training data ``reads``).
 
     ``run_dir/last.safetensors`` is written after every epoch and ``best.safetensors`` when
-    ``select_metric`` (from :meth:`Trainable.validate`) improves. With ``resume=True`` training
+    ``select_metric`` (from :meth:`Trainable.validate`) improves or ties the best. With ``resume=True`` training
     continues after the last completed epoch and reaches the same weights as an uninterrupted
     run. A folder holding a run needs ``resume`` or ``overwrite`` (module docstring);
     ``config.json`` (``resolved``, the full configuration, beside the header) is written only
@@ -326,7 +330,7 @@ def _fit(
         best, best_epoch = float(saved["best_metric"]), int(saved["best_epoch"])
         history = [r for r in read_metrics(metrics_path) if r["epoch"] < start]
         log.info("resuming %s after epoch %d/%d", run_dir, start, epochs)  # as shown below
-    better = (lambda a, b: a > b) if select_mode == "max" else (lambda a, b: a < b)
+    better = (lambda a, b: a >= b) if select_mode == "max" else (lambda a, b: a <= b)
     if run is not None and (start < epochs or not run.done):
         run.begin()
         write_json(run_dir / "config.json", {**header, "config": resolved or header["config"]})

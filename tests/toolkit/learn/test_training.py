@@ -21,6 +21,22 @@ from toolkit.learn.checkpoint import (
 from toolkit.learn.training import check_trained
 
 
+@pytest.mark.parametrize(
+    ("scores", "best"),
+    [
+        ([0.9, 1.0, 1.0, 1.0], 3),  # a validation at its ceiling: the latest of the tied epochs
+        ([0.9, 1.0, 0.95, 1.0], 3),
+        ([0.9, 1.0, 0.95, 0.97], 1),  # a strictly better epoch stays best
+    ],
+)
+def test_a_tie_for_best_goes_to_the_later_epoch(
+    tmp_path: Path, scores: list[float], best: int
+) -> None:
+    result = run(Toy(4, scores=scores), tmp_path / "run", 4)
+    assert (result.best_epoch, result.best_metric) == (best, 1.0)
+    assert read_header(tmp_path / "run" / "best.safetensors")["epoch"] == best
+
+
 class TestDivergence:
     @pytest.mark.parametrize(
         ("how", "named"), [("loss", "loss nan"), ("weights", "non-finite weights in model.bias")]
