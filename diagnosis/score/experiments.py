@@ -184,9 +184,8 @@ def preset_scores(
     for name, localizer in localizers.items():
         table[name] = {}
         for preset, cfg in presets.items():
-            det = pair.detections.get(name)
-            same = det is not None and np.array_equal(det.image_ids, pair.image_ids)
-            if det is None or not same or det.meta.get("config") != to_dict(cfg):
+            det = _diagnosed_with(pair, name, cfg)
+            if det is None:
                 det = cached_detection(
                     localizer, stacks, pair.live_session, cfg,
                     Path(out) / name / f"preset-{preset}", indices=pair.image_ids,
@@ -197,6 +196,15 @@ def preset_scores(
                 mode=det.mode, config=protocol,  # type: ignore[arg-type]
             )  # fmt: skip
     return table
+
+
+def _diagnosed_with(pair: PairResult, localizer: str, config: DetectConfig) -> Detection | None:
+    """The pair's own detection by ``localizer`` if it was made with ``config`` on the pair's
+    images, else None."""
+    det = pair.detections.get(localizer)
+    if det is None or not np.array_equal(det.image_ids, pair.image_ids):
+        return None
+    return det if det.meta.get("config") == to_dict(config) else None
 
 
 def pair_study(

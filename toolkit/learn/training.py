@@ -279,9 +279,9 @@ def fit(
     be, hold or sit inside the training data ``reads``).
 
     ``run_dir/last.safetensors`` is written after every epoch and ``best.safetensors`` when
-    ``select_metric`` (from :meth:`Trainable.validate`) improves or ties the best. With ``resume=True`` training
-    continues after the last completed epoch and reaches the same weights as an uninterrupted
-    run. A folder holding a run needs ``resume`` or ``overwrite`` (module docstring);
+    ``select_metric`` (from :meth:`Trainable.validate`) improves or ties the best. With
+    ``resume=True`` training continues after the last completed epoch and reaches the same
+    weights as an uninterrupted run. A folder holding a run needs ``resume`` or ``overwrite`` (module docstring);
     ``config.json`` (``resolved``, the full configuration, beside the header) is written only
     once the checks pass. Only rank 0 writes files.
     """
@@ -330,7 +330,7 @@ def _fit(
         best, best_epoch = float(saved["best_metric"]), int(saved["best_epoch"])
         history = [r for r in read_metrics(metrics_path) if r["epoch"] < start]
         log.info("resuming %s after epoch %d/%d", run_dir, start, epochs)  # as shown below
-    better = (lambda a, b: a >= b) if select_mode == "max" else (lambda a, b: a <= b)
+    as_good = (lambda a, b: a >= b) if select_mode == "max" else (lambda a, b: a <= b)
     if run is not None and (start < epochs or not run.done):
         run.begin()
         write_json(run_dir / "config.json", {**header, "config": resolved or header["config"]})
@@ -347,7 +347,7 @@ def _fit(
         row = {"epoch": float(epoch), **losses, **val, "seconds": time.perf_counter() - t0}
         history.append(row)
         metric = val[select_metric]
-        improved = bool(np.isfinite(metric)) and better(metric, best)
+        improved = bool(np.isfinite(metric)) and as_good(metric, best)  # a tie: the later epoch
         if improved:
             best, best_epoch = float(val[select_metric]), epoch
         if dist.is_main:
