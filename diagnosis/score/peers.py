@@ -25,10 +25,15 @@ import torch
 from diagnosis.change.detect import Detection
 from diagnosis.change.dufomap import DufomapConfig
 from diagnosis.change.wfm import WFMConfig
-from diagnosis.score.protocol import SIDES, Baselines, ProtocolConfig, baselines_for, score_maps
+from diagnosis.score.protocol import (
+    Baselines,
+    ProtocolConfig,
+    baselines_for,
+    score_maps,
+    side_scores,
+)
 from toolkit.image.preprocess import PreprocessResult
 from toolkit.score.bootstrap import format_interval, ratio_of_means
-from toolkit.score.metrics import cell_level
 from toolkit.truth.cells import CellTruth
 
 
@@ -37,13 +42,13 @@ def versus(
 ) -> dict[str, dict[str, float]]:
     """Per side: mean cell AP of ``reference`` maps ``[B, H, W]`` over that of the ``peer``'s
     ``[B, H', W']`` (any resolution: both are resampled onto the truth grid), paired interval."""
-    out = {}
-    for side in SIDES:
-        a = cell_level(reference, truths, cells="occupied", side=side).ap
-        b = cell_level(peer, truths, cells="occupied", side=side).ap
-        r = ratio_of_means(a, b, resamples=config.resamples, seed=config.seed)
-        out[str(side)] = r.to_dict()
-    return out
+    ours, theirs = side_scores(reference, truths), side_scores(peer, truths)
+    return {
+        side: ratio_of_means(
+            ours[side].ap, theirs[side].ap, resamples=config.resamples, seed=config.seed
+        ).to_dict()
+        for side in ours
+    }
 
 
 def peer_figures(

@@ -28,7 +28,7 @@ from toolkit.core.config import param
 from toolkit.image.masks import MaskMode
 from toolkit.score.ap import average_precision
 from toolkit.score.bootstrap import format_interval, pooled_ap_ratio, ratio_of_means
-from toolkit.score.metrics import ChangeSide, cell_level, region_level
+from toolkit.score.metrics import CellScores, ChangeSide, cell_levels, region_level
 from toolkit.truth.cells import CellTruth
 
 SIDES: tuple[ChangeSide, ...] = ("all", "added", "removed")
@@ -57,14 +57,16 @@ class Baselines:
         return name, scores[name]
 
 
+def side_scores(maps: np.ndarray, truths: Sequence[CellTruth]) -> dict[str, CellScores]:
+    """Occupied-cell scores of change maps ``[B, H, W]`` per side, each image sorted once."""
+    scores = cell_levels(maps, truths, [("occupied", side) for side in SIDES])
+    return dict(zip(map(str, SIDES), scores))
+
+
 def baselines_for(maps: Mapping[str, np.ndarray], truths: Sequence[CellTruth]) -> Baselines:
     """Per-image cell APs of every baseline map ``[B, H, W]`` (``baseline_maps``) per side."""
-    cell = {
-        str(side): {
-            k: cell_level(m, truths, cells="occupied", side=side).ap for k, m in maps.items()
-        }
-        for side in SIDES
-    }
+    per_map = {k: side_scores(m, truths) for k, m in maps.items()}
+    cell = {str(side): {k: per_map[k][str(side)].ap for k in maps} for side in SIDES}
     return Baselines(cell, dict(maps))
 
 
@@ -83,8 +85,7 @@ def score_maps(
     config = config or ProtocolConfig()
     r, sd = config.resamples, config.seed
     out: dict[str, Any] = {"cell": {}}
-    for side in SIDES:
-        s = cell_level(maps, truths, cells="occupied", side=side)
+    for side, s in side_scores(maps, truths).items():
         name, base_ap = baselines.best(side)
         keep = np.isfinite(s.ap)
         out["cell"][side] = {

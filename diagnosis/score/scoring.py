@@ -31,7 +31,13 @@ from toolkit.core.io import atomic_path, read_json, write_json
 from toolkit.core.runfolder import record_entry
 from toolkit.datasets import open_session
 from toolkit.image.preprocess import PreprocessResult
-from toolkit.score.metrics import cell_level, oracle_scores, random_scores, region_level
+from toolkit.score.metrics import (
+    cell_level,
+    cell_levels,
+    oracle_scores,
+    random_scores,
+    region_level,
+)
 from toolkit.score.points import point_level, truth_flag_rates
 from toolkit.truth.cells import CellTruth
 from toolkit.truth.exact import truth_exact
@@ -208,7 +214,7 @@ def score_detection(
     config = config or ScoreConfig()
     if len(truths) != len(detection.maps):
         raise ConfigError(f"{len(truths)} truths for {len(detection.maps)} change maps")
-    cell = cell_level(detection.maps, truths, cells=config.cells)
+    cell, cell_all = cell_levels(detection.maps, truths, [(config.cells, "all"), ("all", "all")])
     region = region_scores(detection, truths, config.truth.cr_percent)
     rng = np.random.default_rng(config.seed)
     random = cell_level(random_scores(detection.maps.shape, rng), truths, cells=config.cells)
@@ -216,7 +222,7 @@ def score_detection(
         "localizer_top1": detection.meta.get("localizer_accuracy", {}).get("top1"),
         "images": len(truths),
         "cell": _cell_dict(cell),
-        "cell_all": _cell_dict(cell_level(detection.maps, truths, cells="all")),
+        "cell_all": _cell_dict(cell_all),
         "region": region,
         "random": _cell_dict(random),
     }

@@ -28,20 +28,33 @@ def _ranked(scores: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndar
         raise ValueError(
             f"scores and labels must be 1-D of one length, got {scores.shape}, {labels.shape}"
         )
-    if not np.isfinite(scores).all():
-        raise ValueError(f"{int((~np.isfinite(scores)).sum())} scores are NaN or infinite")
-    if labels.dtype != bool and not np.isin(labels, (0, 1)).all():
+    order = descending(scores)
+    return _checked(scores[order], labels[order])
+
+
+def descending(scores: np.ndarray) -> np.ndarray:
+    """int ``[N]``: the order of ``scores`` from the highest. The order inside a tie block does
+    not matter (scores are taken per block of equal scores), so the unstable sort, ~5x faster
+    than the stable one, is exact; and any subset of items taken in this order is ranked too,
+    which lets one sort serve several scorings of one image (``ranked_aps``)."""
+    return np.argsort(-np.asarray(scores, dtype=np.float64))
+
+
+def _checked(s: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    if not np.isfinite(s).all():
+        raise ValueError(f"{int((~np.isfinite(s)).sum())} scores are NaN or infinite")
+    if y.dtype != bool and not np.isin(y, (0, 1)).all():
         raise ValueError("labels must be boolean (or 0/1)")
-    # The order inside a tie block does not matter (scores are taken per block of equal
-    # scores), so the unstable sort, ~5x faster than the stable one, is exact.
-    order = np.argsort(-scores)
-    return scores[order], labels[order].astype(bool)
+    return s, y.astype(bool)
 
 
 def _blocks(scores: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per tie block, highest scores first: cumulative true positives, items flagged (both
     float64 counts) and the block's score."""
-    s, y = _ranked(scores, labels)
+    return _sorted_blocks(*_ranked(scores, labels))
+
+
+def _sorted_blocks(s: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     block_end = np.append(np.flatnonzero(np.diff(s) != 0), len(s) - 1) if len(s) else s[:0]
     tp = np.cumsum(y)[block_end.astype(np.int64)].astype(np.float64)
     return tp, block_end + 1.0, s[block_end.astype(np.int64)]
@@ -91,6 +104,18 @@ def both_aps(
 ) -> tuple[float, float]:
     """``(average_precision, interpolated_ap)`` of one ranking, sorted once."""
     tp, flagged, _ = _blocks(scores, labels)
+    return _all_point_ap(tp, flagged), _interpolated_ap(tp, flagged, n_points, max_recall)
+
+
+def ranked_aps(
+    ranked_scores: np.ndarray,
+    ranked_labels: np.ndarray,
+    n_points: int = 51,
+    max_recall: float = 0.5,
+) -> tuple[float, float]:
+    """:func:`both_aps` of items already in :func:`descending` order (scores float64 ``[N]``,
+    labels bool ``[N]``), without sorting them again."""  # fmt: skip
+    tp, flagged, _ = _sorted_blocks(*_checked(ranked_scores, ranked_labels))
     return _all_point_ap(tp, flagged), _interpolated_ap(tp, flagged, n_points, max_recall)
 
 

@@ -19,7 +19,13 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from toolkit.score.ap import average_precision, both_aps, interpolated_ap, precision_recall_curve
+from toolkit.score.ap import (
+    average_precision,
+    descending,
+    interpolated_ap,
+    precision_recall_curve,
+    ranked_aps,
+)
 from toolkit.truth.cells import CellTruth, change_magnitude
 
 if TYPE_CHECKING:
@@ -109,22 +115,54 @@ def cell_level(
         cells: ``all`` cells of the image are ranked (seed 000), or only ``occupied`` ones.
         side: ``all`` changes, or only the ``added`` / ``removed`` ones (:func:`scored_cells`).
     """
+    return cell_levels(change_maps, truths, [(cells, side)], n_points, max_recall)[0]
+
+
+def cell_levels(
+    change_maps: np.ndarray,
+    truths: Sequence[CellTruth],
+    variants: Sequence[tuple[Literal["all", "occupied"], ChangeSide]],
+    n_points: int = 51,
+    max_recall: float = 0.5,
+) -> list[CellScores]:
+    """:func:`cell_level` for each ``(cells, side)`` of ``variants``, each image's cells sorted
+    once for all of them (every variant ranks a subset of the cells, in the same order)."""
     maps = check_maps(change_maps, len(truths))
-    b = len(truths)
-    ap, iap, rate = np.full(b, np.nan), np.full(b, np.nan), np.full(b, np.nan)
-    rejected = without = 0
+    b, k = len(truths), len(variants)
+    ap, iap, rate = np.full((3, k, b), np.nan)
+    rejected, without = 0, np.zeros(k, dtype=np.int64)
     for i, truth in enumerate(truths):
         if not truth.accepted:
             rejected += 1
             continue
-        scores = resample(maps[i], truth.changed.shape[0])
-        keep, positives = scored_cells(truth, cells, side)
-        labels, ranked = positives[keep], scores[keep]
-        rate[i] = labels.mean() if len(labels) else 0.0
-        if not labels.any():
-            without += 1
-            continue
-        ap[i], iap[i] = both_aps(ranked, labels, n_points, max_recall)
+        scores = resample(maps[i], truth.changed.shape[0]).ravel()
+        order = None
+        for v, (cells, side) in enumerate(variants):
+            keep, positives = (m.ravel() for m in scored_cells(truth, cells, side))
+            labels = positives[keep]
+            rate[v, i] = labels.mean() if len(labels) else 0.0
+            if not labels.any():
+                without[v] += 1
+                continue
+            order = descending(scores) if order is None else order
+            ranked = order[keep[order]]
+            ap[v, i], iap[v, i] = ranked_aps(
+                scores[ranked], positives[ranked], n_points, max_recall
+            )
+    return [
+        _cell_scores(ap[v], iap[v], rate[v], int(without[v]), rejected, cells)
+        for v, (cells, _) in enumerate(variants)
+    ]
+
+
+def _cell_scores(
+    ap: np.ndarray,
+    iap: np.ndarray,
+    rate: np.ndarray,
+    without: int,
+    rejected: int,
+    cells: Literal["all", "occupied"],
+) -> CellScores:
     scored = ~np.isnan(ap)
 
     def mean(x: np.ndarray) -> float:

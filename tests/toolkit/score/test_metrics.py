@@ -10,10 +10,11 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from tests.fixtures.truth import truth
-from toolkit.score.ap import average_precision
+from toolkit.score.ap import average_precision, both_aps
 from toolkit.score.metrics import (
     agreement,
     cell_level,
+    cell_levels,
     cell_pr_curve,
     oracle_scores,
     random_scores,
@@ -21,6 +22,7 @@ from toolkit.score.metrics import (
     region_ratios,
     render,
     resample,
+    scored_cells,
     sweep_cr,
     window_cells,
 )
@@ -134,6 +136,36 @@ def test_cell_pr_curve_area_equals_mean_ap_on_random_input(seed: int, images: in
             assert len(recall) == 0
         else:
             assert np.trapezoid(precision, recall) == pytest.approx(mean_ap)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), images=st.integers(1, 4))
+def test_cell_levels_equal_each_variant_scored_alone(seed: int, images: int) -> None:
+    # One sort per image serves every (cells, side): each variant equals the reference
+    # definition, the image's kept cells ranked on their own (both_aps of scores[keep]).
+    rng = np.random.default_rng(seed)
+    truths = [
+        truth(
+            rng.random((8, 8)) < 0.3,
+            rng.random((8, 8)) < 0.6,
+            map_occupied=rng.random((8, 8)) < 0.3,
+        )
+        for _ in range(images)
+    ]
+    maps = rng.integers(0, 4, (images, 4, 4)).astype(float)  # many ties
+    variants = [(c, s) for c in ("all", "occupied") for s in ("all", "added", "removed")]
+    for (cells, side), got in zip(variants, cell_levels(maps, truths, variants)):
+        expected = np.full(images, np.nan)
+        for i, t in enumerate(truths):
+            keep, positives = scored_cells(t, cells, side)
+            if positives[keep].any():
+                expected[i] = both_aps(resample(maps[i], 8)[keep], positives[keep])[0]
+        np.testing.assert_array_equal(got.ap, expected)
+        assert got.cells == cells
+        alone = cell_level(maps, truths, cells=cells, side=side)
+        np.testing.assert_array_equal(got.interp_ap, alone.interp_ap)
+        np.testing.assert_array_equal(got.positive_rate, alone.positive_rate)
+        assert got.images_without_change == alone.images_without_change
 
 
 # ----------------------------------------------------------------------------- region level
