@@ -41,6 +41,7 @@ from toolkit.core.errors import ConfigError, DatasetError
 from toolkit.core.runfolder import content_id, file_digest
 from toolkit.image.places import PlaceTable
 from toolkit.learn.inputs import check_inputs, places_record
+from toolkit.learn.runtime import INFERENCE_BATCH
 
 log = logging.getLogger(__name__)
 
@@ -178,7 +179,7 @@ class RetrievalLocalizer:
         k: int = 25,
         temperature: float = 1.0,
         margin: float = 1.0,
-        batch_size: int = 64,
+        batch_size: int = INFERENCE_BATCH,
         inputs: dict[str, Any] | None = None,
         source: dict[str, Any] | None = None,
         features: Callable[[torch.Tensor], list[torch.Tensor]] | None = None,
@@ -301,7 +302,7 @@ class RetrievalLocalizer:
         k: int | None = None,
         temperature: float | None = None,
         margin: float | None = None,
-        batch_size: int = 64,
+        batch_size: int = INFERENCE_BATCH,
     ) -> RetrievalLocalizer:
         """Rebuild from a descriptor checkpoint, a ``mapdiag index`` folder and ``places.csv``.
 

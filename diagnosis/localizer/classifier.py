@@ -26,6 +26,7 @@ from toolkit.image.places import PlaceTable
 from toolkit.learn.augment import AugmentConfig, rotate_yaw
 from toolkit.learn.checkpoint import CheckpointError, load_checkpoint, load_weights_file
 from toolkit.learn.inputs import header_inputs, places_record
+from toolkit.learn.runtime import INFERENCE_BATCH
 from toolkit.learn.splits import SplitConfig
 from toolkit.learn.training import TrainConfig, check_trained, resolve_device
 
@@ -188,7 +189,7 @@ class ClassifierLocalizer:
         place_table: PlaceTable,
         input_shape: tuple[int, int, int],
         device: torch.device | str = "cpu",
-        batch_size: int = 256,
+        batch_size: int = INFERENCE_BATCH,
         *,
         inputs: dict[str, Any] | None = None,
         source: dict[str, Any] | None = None,

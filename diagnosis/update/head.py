@@ -21,6 +21,7 @@ from torch.nn.parallel import DistributedDataParallel
 from diagnosis.localizer.classifier import SmallCNN
 from diagnosis.localizer.train_classifier import ClassifierTraining
 from toolkit.core.errors import ConfigError
+from toolkit.learn.runtime import INFERENCE_BATCH
 from toolkit.learn.training import RunningMean, epoch_batches, epoch_generator
 
 
@@ -37,7 +38,10 @@ def split_head(model: nn.Module) -> tuple[nn.Module, nn.Module]:
 
 @torch.no_grad()
 def body_features(
-    model: nn.Module, images: torch.Tensor, device: torch.device, batch_size: int = 256
+    model: nn.Module,
+    images: torch.Tensor,
+    device: torch.device,
+    batch_size: int = INFERENCE_BATCH,
 ) -> torch.Tensor:
     """float32 features (CPU) of uint8 images ``[N, C, H, W]`` through the frozen body."""
     body, _ = split_head(model)

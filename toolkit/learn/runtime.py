@@ -1,6 +1,7 @@
 """Where and how a training process runs: seeds, the device, the torchrun process group, and
 the per-epoch random order shared by every rank (so 1 and N processes see the same samples,
-and a run resumed at an epoch boundary draws what an uninterrupted one would)."""
+and a run resumed at an epoch boundary draws what an uninterrupted one would); and the batch a
+trained network answers in."""
 
 from __future__ import annotations
 
@@ -14,6 +15,12 @@ import torch
 import torch.distributed as torch_dist
 
 from toolkit.core.errors import ConfigError
+
+#: Images per forward pass when a localizer answers (not a training batch): on a CPU a batch of
+#: 128 px images larger than ~64 overflows the caches, and at 256 each image costs 1.6x (the
+#: classifier) or 2x (the descriptors) what it costs at 32; every size gives the same outputs
+#: (benchmarks/bench_inference_batch.py).
+INFERENCE_BATCH = 32
 
 
 def set_seed(seed: int) -> None:
