@@ -7,7 +7,8 @@ classifier, the retrieval descriptor (``recipe``) and the polar localization des
 untrained (speed does not depend on the weights), on one-channel 128 px images as the demo's
 stacks hold. Prints ms per image per batch size, the ratio at
 ``toolkit.learn.runtime.INFERENCE_BATCH`` to the localizers' former batch sizes, and the
-largest difference of outputs between batch sizes (none measured).
+largest difference of outputs between batch sizes (none measured); then the same through the
+masked-query engine, as the diagnosis asks.
 
     .venv/bin/python benchmarks/bench_inference_batch.py [--images 1024] [--repeats 4]
 """
@@ -18,11 +19,15 @@ import argparse
 import statistics
 import time
 
+import numpy as np
 import torch
+from bench_engine import classifier, retrieval  # this folder's engine benchmark: its localizers
 
+from diagnosis.evidence.engine import run_queries
 from diagnosis.localizer.classifier import ClassifierConfig, build_model
 from retrieval.descriptor import build_descriptor
 from retrieval.train_config import descriptor_config
+from toolkit.image.masks import random_windows
 from toolkit.learn.runtime import INFERENCE_BATCH
 
 SIZES = (8, 16, 32, 64, 128, 256)
@@ -66,6 +71,27 @@ def main() -> None:
         print(f"  {name:10s} " + "  ".join(f"{b}: {ms[(name, b)]:.2f}" for b in SIZES))
     for name, (old, new) in FORMER.items():
         print(f"  {name}: batch {new} vs former {old}: x{ms[(name, old)] / ms[(name, new)]:.2f}")
+    engine(args.repeats)
+
+
+def engine(repeats: int) -> None:
+    """Masked queries through the engine (16 images x 32 windows of 50 px, its chunks of 256
+    queries split by the localizer's batch), at the former batch sizes and the new one."""
+    images = torch.rand(16, 1, 128, 128)
+    windows = random_windows(32, 128, 128, 50, torch.Generator().manual_seed(0))
+    targets = np.zeros(len(images), dtype=np.int64)
+    print("masked queries through the engine, s per 512 (median):")
+    for name, loc in (("classifier", classifier()), ("retrieval", retrieval())):
+        old, new = FORMER["classifier" if name == "classifier" else "recipe"]
+        times: dict[int, list[float]] = {old: [], new: []}
+        for _ in range(repeats):
+            for b in times:
+                loc.batch_size = b
+                t0 = time.perf_counter()
+                run_queries(loc, images, targets, windows, "keep")
+                times[b].append(time.perf_counter() - t0)
+        slow, fast = statistics.median(times[old]), statistics.median(times[new])
+        print(f"  {name}: batch {old} {slow:.2f} s, batch {new} {fast:.2f} s -> x{slow / fast:.2f}")
 
 
 if __name__ == "__main__":

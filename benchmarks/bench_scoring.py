@@ -3,9 +3,11 @@
 The protocol (``diagnosis.score.protocol``) scores every change map on the occupied cells for
 ``all``, ``added`` and ``removed`` changes, and every no-localizer baseline likewise; the demo
 makes ~100k such per-image rankings. Side by side in one run, on the demo's geometry (128 px
-maps over 256 x 256 truth cells, a third occupied, ~5% of them changed): (a) ``cell_level`` per
-side, each image sorted three times; (b) ``cell_levels`` with the three sides, each image sorted
-once. Both must give identical APs; the ratio (a)/(b) is the speed-up.
+maps over 256 x 256 truth cells, with its occupied and changed fractions): (a) ``cell_level``
+per side, each image's ranked cells sorted once per side; (b) ``cell_levels`` with the three
+sides, the cells any side ranks sorted once. Both must give identical APs; the ratio (a)/(b)
+is the speed-up. ``removed`` ranks every cell the live scan leaves empty (98% of them), so
+that sort dominates and the gain is the two small ones.
 
     .venv/bin/python benchmarks/bench_scoring.py [--images 120] [--repeats 3]
 """
@@ -35,12 +37,15 @@ def truth(changed: np.ndarray, live: np.ndarray, mapped: np.ndarray) -> CellTrut
 
 
 def world(images: int, seed: int = 0) -> tuple[np.ndarray, list[CellTruth]]:
+    """Change maps and truths with the demo's fractions (seed 0 WI->SP, exact truth): 1.7% of
+    the cells live-occupied, 1.6% map-occupied (mostly the same), 14% of the occupied changed."""
     rng = np.random.default_rng(seed)
     truths = []
     for _ in range(images):
-        live = rng.random((256, 256)) < 0.25
-        mapped = rng.random((256, 256)) < 0.25
-        changed = (live | mapped) & (rng.random((256, 256)) < 0.05)
+        both = rng.random((256, 256)) < 0.014
+        live = both | (rng.random((256, 256)) < 0.003)
+        mapped = both | (rng.random((256, 256)) < 0.002)
+        changed = (live | mapped) & (rng.random((256, 256)) < 0.14)
         truths.append(truth(changed, live, mapped))
     maps = np.round(rng.random((images, 128, 128)), 3)  # ties, as quantised evidence has
     return maps, truths

@@ -126,7 +126,8 @@ def cell_levels(
     max_recall: float = 0.5,
 ) -> list[CellScores]:
     """:func:`cell_level` for each ``(cells, side)`` of ``variants``, each image's cells sorted
-    once for all of them (every variant ranks a subset of the cells, in the same order)."""
+    once for all of them: the cells any variant ranks, in one order, each variant taking its
+    own in that order (never more sorting than the variants one by one)."""
     maps = check_maps(change_maps, len(truths))
     b, k = len(truths), len(variants)
     ap, iap, rate = np.full((3, k, b), np.nan)
@@ -136,15 +137,17 @@ def cell_levels(
             rejected += 1
             continue
         scores = resample(maps[i], truth.changed.shape[0]).ravel()
-        order = None
-        for v, (cells, side) in enumerate(variants):
-            keep, positives = (m.ravel() for m in scored_cells(truth, cells, side))
-            labels = positives[keep]
-            rate[v, i] = labels.mean() if len(labels) else 0.0
-            if not labels.any():
-                without[v] += 1
-                continue
-            order = descending(scores) if order is None else order
+        kept = [tuple(m.ravel() for m in scored_cells(truth, c, s)) for c, s in variants]
+        scored = [v for v, (keep, positives) in enumerate(kept) if positives[keep].any()]
+        for v, (keep, positives) in enumerate(kept):
+            rate[v, i] = positives[keep].mean() if keep.any() else 0.0
+            without[v] += v not in scored
+        if not scored:
+            continue
+        ranked_cells = np.flatnonzero(np.logical_or.reduce([kept[v][0] for v in scored]))
+        order = ranked_cells[descending(scores[ranked_cells])]
+        for v in scored:
+            keep, positives = kept[v]
             ranked = order[keep[order]]
             ap[v, i], iap[v, i] = ranked_aps(
                 scores[ranked], positives[ranked], n_points, max_recall
