@@ -31,8 +31,9 @@ from toolkit.image.masks import random_windows
 from toolkit.learn.runtime import INFERENCE_BATCH
 
 SIZES = (8, 16, 32, 64, 128, 256)
-#: (network, its localizer's batch size before this benchmark, now)
-FORMER = {"classifier": (256, INFERENCE_BATCH), "recipe": (64, INFERENCE_BATCH)}
+#: each localizer's batch size before this benchmark (the recipe descriptor is retrieval's)
+FORMER = {"classifier": 256, "retrieval": 64}
+NETWORK = {"classifier": "classifier", "retrieval": "recipe"}
 
 
 def main() -> None:
@@ -69,8 +70,10 @@ def main() -> None:
     print(f"ms per image (median of {args.repeats}, {torch.get_num_threads()} threads):")
     for name in nets:
         print(f"  {name:10s} " + "  ".join(f"{b}: {ms[(name, b)]:.2f}" for b in SIZES))
-    for name, (old, new) in FORMER.items():
-        print(f"  {name}: batch {new} vs former {old}: x{ms[(name, old)] / ms[(name, new)]:.2f}")
+    new = INFERENCE_BATCH
+    for loc, old in FORMER.items():
+        net = NETWORK[loc]
+        print(f"  {net}: batch {new} vs former {old}: x{ms[(net, old)] / ms[(net, new)]:.2f}")
     engine(args.repeats)
 
 
@@ -82,7 +85,7 @@ def engine(repeats: int) -> None:
     targets = np.zeros(len(images), dtype=np.int64)
     print("masked queries through the engine, s per 512 (median):")
     for name, loc in (("classifier", classifier()), ("retrieval", retrieval())):
-        old, new = FORMER["classifier" if name == "classifier" else "recipe"]
+        old, new = FORMER[name], INFERENCE_BATCH
         times: dict[int, list[float]] = {old: [], new: []}
         for _ in range(repeats):
             for b in times:

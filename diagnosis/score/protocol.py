@@ -60,13 +60,13 @@ class Baselines:
 def side_scores(maps: np.ndarray, truths: Sequence[CellTruth]) -> dict[str, CellScores]:
     """Occupied-cell scores of change maps ``[B, H, W]`` per side, each image sorted once."""
     scores = cell_levels(maps, truths, [("occupied", side) for side in SIDES])
-    return dict(zip(map(str, SIDES), scores))
+    return dict(zip(SIDES, scores, strict=True))
 
 
 def baselines_for(maps: Mapping[str, np.ndarray], truths: Sequence[CellTruth]) -> Baselines:
     """Per-image cell APs of every baseline map ``[B, H, W]`` (``baseline_maps``) per side."""
     per_map = {k: side_scores(m, truths) for k, m in maps.items()}
-    cell = {str(side): {k: per_map[k][str(side)].ap for k in maps} for side in SIDES}
+    cell = {str(side): {k: per_map[k][side].ap for k in maps} for side in SIDES}
     return Baselines(cell, dict(maps))
 
 

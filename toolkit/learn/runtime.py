@@ -17,9 +17,9 @@ import torch.distributed as torch_dist
 from toolkit.core.errors import ConfigError
 
 #: Images per forward pass when a localizer answers (not a training batch): on a CPU a batch of
-#: 128 px images larger than ~64 overflows the caches, and at 256 each image costs 1.6x (the
-#: classifier) or 2x (the descriptors) what it costs at 32; every size gives the same outputs
-#: (benchmarks/bench_inference_batch.py).
+#: 128 px images larger than ~64 overflows the caches: at 256 each image costs 1.6x (the
+#: classifier) and 1.5-1.8x (the descriptors) what it costs at 32, and every size gives the same
+#: outputs (benchmarks/bench_inference_batch.py).
 INFERENCE_BATCH = 32
 
 

@@ -281,8 +281,8 @@ def fit(
     ``run_dir/last.safetensors`` is written after every epoch and ``best.safetensors`` when
     ``select_metric`` (from :meth:`Trainable.validate`) improves or ties the best. With
     ``resume=True`` training continues after the last completed epoch and reaches the same
-    weights as an uninterrupted run. A folder holding a run needs ``resume`` or ``overwrite`` (module docstring);
-    ``config.json`` (``resolved``, the full configuration, beside the header) is written only
+    weights as an uninterrupted run. A folder holding a run needs ``resume`` or ``overwrite``
+    (module docstring); ``config.json`` (``resolved``, the full configuration, beside the header) is written only
     once the checks pass. Only rank 0 writes files.
     """
     dist = dist or Dist()

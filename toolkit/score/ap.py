@@ -29,7 +29,7 @@ def _ranked(scores: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndar
             f"scores and labels must be 1-D of one length, got {scores.shape}, {labels.shape}"
         )
     order = descending(scores)
-    return _checked(scores[order], labels[order])
+    return scores[order], labels[order]
 
 
 def descending(scores: np.ndarray) -> np.ndarray:
@@ -51,7 +51,7 @@ def _checked(s: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _blocks(scores: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per tie block, highest scores first: cumulative true positives, items flagged (both
     float64 counts) and the block's score."""
-    return _sorted_blocks(*_ranked(scores, labels))
+    return _sorted_blocks(*_checked(*_ranked(scores, labels)))
 
 
 def _sorted_blocks(s: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -103,8 +103,7 @@ def both_aps(
     scores: np.ndarray, labels: np.ndarray, n_points: int = 51, max_recall: float = 0.5
 ) -> tuple[float, float]:
     """``(average_precision, interpolated_ap)`` of one ranking, sorted once."""
-    tp, flagged, _ = _blocks(scores, labels)
-    return _all_point_ap(tp, flagged), _interpolated_ap(tp, flagged, n_points, max_recall)
+    return ranked_aps(*_ranked(scores, labels), n_points, max_recall)
 
 
 def ranked_aps(
@@ -114,7 +113,7 @@ def ranked_aps(
     max_recall: float = 0.5,
 ) -> tuple[float, float]:
     """:func:`both_aps` of items already in :func:`descending` order (scores float64 ``[N]``,
-    labels bool ``[N]``), without sorting them again."""  # fmt: skip
+    labels bool ``[N]``), without sorting them again."""
     tp, flagged, _ = _sorted_blocks(*_checked(ranked_scores, ranked_labels))
     return _all_point_ap(tp, flagged), _interpolated_ap(tp, flagged, n_points, max_recall)
 

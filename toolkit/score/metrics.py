@@ -138,10 +138,14 @@ def cell_levels(
             continue
         scores = resample(maps[i], truth.changed.shape[0]).ravel()
         kept = [tuple(m.ravel() for m in scored_cells(truth, c, s)) for c, s in variants]
-        scored = [v for v, (keep, positives) in enumerate(kept) if positives[keep].any()]
+        scored = []
         for v, (keep, positives) in enumerate(kept):
-            rate[v, i] = positives[keep].mean() if keep.any() else 0.0
-            without[v] += v not in scored
+            labels = positives[keep]
+            rate[v, i] = labels.mean() if len(labels) else 0.0
+            if labels.any():
+                scored.append(v)
+            else:
+                without[v] += 1
         if not scored:
             continue
         ranked_cells = np.flatnonzero(np.logical_or.reduce([kept[v][0] for v in scored]))
