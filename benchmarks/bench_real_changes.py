@@ -161,21 +161,24 @@ def ground_offset(fmt: str, root: Path, session: str, indices: list[int]) -> flo
 
 def run_trial(
     name: str, trial: int, work: Path, sim: ClassifierLocalizer, untrained: ClassifierLocalizer,
-    nets: dict[str, Path], own_steps: int,
+    nets: dict[str, Path], own_steps: int, terrain_cell_m: float = 0.0,
 ) -> dict[str, Any]:  # fmt: skip
     """Paste, preprocess, truth, every method's maps for one trial of one set (``nets``: the
-    change networks not trained on this trial's map, by row)."""
+    change networks not trained on this trial's map, by row; ``terrain_cell_m``: the band
+    above each scan's own terrain instead of one estimated sensor height)."""
     folder, fmt, session, m_idx, l_idx = SETS[name]
-    here = work / name.replace(" ", "-") / f"trial{trial}"
+    band = f"-terrain{terrain_cell_m:g}" if terrain_cell_m else ""
+    here = work / name.replace(" ", "-") / f"trial{trial}{band}"
     pasted = here / "pasted"
     paste_changes(
         DATA / folder, pasted, format=fmt, session=session, map_scans=m_idx, live_scans=l_idx,
         config=PasteConfig(seed=trial),
     )  # fmt: skip
-    offset = ground_offset(fmt, DATA / folder, session, m_idx + l_idx)
+    offset = None if terrain_cell_m else ground_offset(fmt, DATA / folder, session, m_idx + l_idx)
     config = PreprocessConfig(
-        height_offset_m=offset, map_session="map", places=PlaceConfig(min_images=1)
-    )
+        height_offset_m=offset, terrain_cell_m=terrain_cell_m, map_session="map",
+        places=PlaceConfig(min_images=1),
+    )  # fmt: skip
     stacks = preprocess(pasted, here / "stacks", config, progress=False)
     live, mstack = stacks.stacks["live"], stacks.stacks["map"]
     ids = np.arange(len(live.scan_index))
@@ -318,6 +321,9 @@ def main() -> None:
                     help="steps of the change network trained on the tiny world's map season")  # fmt: skip
     ap.add_argument("--own-net-steps", type=int, default=50,
                     help="steps of the change network trained on each real map session")  # fmt: skip
+    ap.add_argument("--terrain-cell-m", type=float, default=0.0,
+                    help="heights above each scan's own terrain on cells of this side [m] "
+                    "(0: above one estimated sensor height)")  # fmt: skip
     ap.add_argument("--resamples", type=int, default=1000)
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(message)s")
@@ -342,12 +348,13 @@ def main() -> None:
     cfg = ProtocolConfig(resamples=args.resamples)
     results: dict[str, Any] = {
         "trials": args.trials, "classifier": str(ckpt), "sim_change_net": str(sim_net),
-        "own_net_steps": args.own_net_steps, "sets": {},
+        "own_net_steps": args.own_net_steps, "terrain_cell_m": args.terrain_cell_m, "sets": {},
     }  # fmt: skip
     for name in args.sets:
         t0 = time.perf_counter()
+        terrain = args.terrain_cell_m
         trials = [
-            run_trial(name, t, args.work, sim, untrained, nets, args.own_net_steps)
+            run_trial(name, t, args.work, sim, untrained, nets, args.own_net_steps, terrain)
             for t in args.trials
         ]
         print(f"{name}: {len(args.trials)} trials, {time.perf_counter() - t0:.0f} s; changed cells per image "

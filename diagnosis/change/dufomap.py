@@ -41,6 +41,7 @@ from toolkit.core.errors import ConfigError
 from toolkit.core.geometry import yaw_of
 from toolkit.datasets.scan import Scan
 from toolkit.image.bev import BEVConfig, cell_indices
+from toolkit.image.terrain import band_frame
 from toolkit.truth.cells import in_band, truth_grid
 
 log = logging.getLogger(__name__)
@@ -317,10 +318,10 @@ def dufomap_changes(
     removed = np.zeros_like(added)
     for b, q in enumerate(queries):
         pose = live_poses[q]
-        added[b] = flag_share(live_level[b], live_labels[b], grid)
+        added[b] = flag_share(band_frame(live_level[b], grid), live_labels[b], grid)
         pts = np.concatenate([map_world[int(v)][0] for v in views[b]])
         flags = np.concatenate([map_world[int(v)][1] for v in views[b]])
-        removed[b] = flag_share(to_level_frame(pts, pose), flags, grid)
+        removed[b] = flag_share(band_frame(to_level_frame(pts, pose), grid), flags, grid)
     maps = np.stack([spread(np.maximum(a, r), config.spread_cells) for a, r in zip(added, removed)])
     seconds["rasterise"] = time.perf_counter() - t0
     log.info(
@@ -345,7 +346,10 @@ def near_band(
 ) -> np.ndarray:
     """bool ``[N]``: world points ``[N, 3]`` whose height above the ground under a sensor at
     ``pose`` lies within ``margin_m`` of the BEV band (a nearby live sensor stands on ground
-    of about the same height; the raster tests the band exactly in the live frame)."""
+    of about the same height; the raster tests the band exactly in the live frame). Above a
+    scan's own terrain (``bev.terrain_cell_m``) the band is not known before the raster: all."""
+    if bev.terrain_cell_m:
+        return np.ones(len(world), dtype=bool)
     h = world[:, 2] - pose[2, 3] + bev.height_offset_m
     return np.asarray((h >= bev.z_min_m - margin_m) & (h <= bev.z_max_m + margin_m))
 

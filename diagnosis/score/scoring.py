@@ -30,6 +30,7 @@ from toolkit.core.errors import ConfigError
 from toolkit.core.io import atomic_path, read_json, write_json
 from toolkit.core.runfolder import record_entry
 from toolkit.datasets import open_session
+from toolkit.image.bev import bev_record
 from toolkit.image.preprocess import PreprocessResult
 from toolkit.score.metrics import (
     cell_level,
@@ -152,7 +153,7 @@ def truths_for(
         "live": live_session,
         "scans": [int(i) for i in scan_idx],
         "config": to_dict(config),
-        "bev": to_dict(live_stack.bev),
+        "bev": bev_record(live_stack.bev),
     }
     path = cache / f"truth_{kind}_{map_session}_{live_session}" if cache else None
     if path is not None and (cached := load_truths(path, key)) is not None:

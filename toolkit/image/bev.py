@@ -60,6 +60,10 @@ class BEVConfig:
     height_offset_m: float = param(
         0.0, "added to sensor-frame z to get height above ground, metres (KITTI HDL-64E: 1.73)"
     )
+    terrain_cell_m: float = param(
+        0.0, "heights above each scan's own terrain, estimated on cells of this side [m] "
+        "(0: above one ground level under the sensor; toolkit.image.terrain)",
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         if isinstance(self.size, bool) or not isinstance(self.size, int):
@@ -77,6 +81,11 @@ class BEVConfig:
                     f"BEVConfig.{name} must be a finite number of at most "
                     f"{_MAX_ABS_HEIGHT_M:g} m in magnitude, got {value!r}"
                 )
+        if not (np.isfinite(self.terrain_cell_m) and 0 <= self.terrain_cell_m <= self.extent_m):
+            raise ConfigError(
+                f"BEVConfig.terrain_cell_m must be 0 (off) or a cell side up to the "
+                f"{self.extent_m:g} m window, got {self.terrain_cell_m!r}"
+            )
         if not np.float32(self.z_min_m) < np.float32(self.z_max_m):
             raise ConfigError(
                 f"BEVConfig needs z_min_m < z_max_m, got [{self.z_min_m!r}, {self.z_max_m!r}]"
@@ -86,6 +95,15 @@ class BEVConfig:
     def extent_m(self) -> float:
         """Side of the square window covered by the image, metres."""
         return self.size * self.resolution_m
+
+
+def bev_record(config: BEVConfig) -> dict[str, object]:
+    """The config as the keys of stacks and caches hold it: ``terrain_cell_m`` only when set,
+    so stacks and truths made before the field existed keep their keys."""
+    record = cfg.to_dict(config)
+    if not record["terrain_cell_m"]:
+        del record["terrain_cell_m"]
+    return record
 
 
 #: The papers' settings plus the CPU default (same 76.8 m window as ``wide``, half the pixels).

@@ -27,7 +27,7 @@ from toolkit.core.parallel import auto_workers
 from toolkit.core.runfolder import MANIFEST, Run, key_difference, open_run, read_manifest
 from toolkit.datasets import detect_format, list_sessions, open_session
 from toolkit.datasets.scan import Session
-from toolkit.image.bev import BEVConfig, preset
+from toolkit.image.bev import BEVConfig, bev_record, preset
 from toolkit.image.places import PlaceConfig, PlaceTable
 from toolkit.image.stacks import STACK_VERSION, ImageStack, build_stack, is_up_to_date, stack_params
 
@@ -56,6 +56,10 @@ class PreprocessConfig:
         "sensor z -> height above ground [m] (default: simulator body height, KITTI "
         "1.73, else estimated from the clouds)",
     )
+    terrain_cell_m: float = param(
+        0.0, "keep heights above each scan's own terrain, estimated on cells of this side [m] "
+        "(sloped ground; 0: above one level under the sensor; then no height offset)", ">= 0",
+    )  # fmt: skip
     gravity_align: bool = param(True, "level clouds by their pose's roll/pitch first")
     map_session: str | None = param(None, "session whose images define the place classes")
     places: PlaceConfig = field(default_factory=PlaceConfig)
@@ -63,6 +67,13 @@ class PreprocessConfig:
     def __post_init__(self) -> None:
         check_fields(self)
         self.bev(self.height_offset_m or 0.0)  # a bad preset or value: said before any scan
+        if self.terrain_cell_m and self.height_offset_m:
+            raise ConfigError(
+                f"height_offset_m {self.height_offset_m:g} with terrain_cell_m "
+                f"{self.terrain_cell_m:g}: heights above the terrain need no offset; give one"
+            )
+        if self.terrain_cell_m and not self.gravity_align:
+            raise ConfigError("terrain_cell_m needs gravity_align: the terrain is levelled")
 
     def bev(self, height_offset_m: float) -> BEVConfig:
         """The BEV configuration: the preset with the fields given here (validated)."""
@@ -73,7 +84,10 @@ class PreprocessConfig:
             "z_max_m": self.z_max_m,
         }
         overrides = {k: v for k, v in given.items() if v is not None}
-        return preset(self.preset, height_offset_m=height_offset_m, **overrides)
+        return preset(
+            self.preset, height_offset_m=height_offset_m, terrain_cell_m=self.terrain_cell_m,
+            **overrides,
+        )  # fmt: skip
 
 
 @dataclass
@@ -171,7 +185,7 @@ def preprocess(
     out = Path(out) if out is not None else data / "stacks" / config.preset
 
     opened = {name: open_session(format, data, name) for name in names}
-    offset = config.height_offset_m
+    offset = 0.0 if config.terrain_cell_m else config.height_offset_m
     if offset is None:
         offset = default_height_offset(data, format, opened[map_session])
     bev = config.bev(offset)
@@ -181,7 +195,7 @@ def preprocess(
         "format": format,
         "map_session": map_session,
         "preset": config.preset,
-        "bev": to_dict(bev),
+        "bev": bev_record(bev),
         "gravity_align": config.gravity_align,
         "places": to_dict(config.places),
     }
@@ -201,7 +215,7 @@ def preprocess(
         }
         stacks = _build_stacks(opened, data, format, out, bev, options, progress, workers)
         places = PlaceTable.build(stacks[map_session].xy, config.places)
-        commit_stacks(run, stacks, places, map_session, {**info, "bev": to_dict(bev)})
+        commit_stacks(run, stacks, places, map_session, {**info, "bev": bev_record(bev)})
     log.info(
         "%s: %d stacks, %d places (map session %s)", out, len(stacks), len(places), map_session
     )

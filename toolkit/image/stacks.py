@@ -30,14 +30,15 @@ from typing import Any
 
 import numpy as np
 
-from toolkit.core.config import from_dict, to_dict
+from toolkit.core.config import from_dict
 from toolkit.core.errors import DatasetError, ScanError
 from toolkit.core.geometry import rpy_to_matrix, yaw_of
 from toolkit.core.io import atomic_path, open_npy_memmap, read_json, write_json, write_text
 from toolkit.core.runfolder import Overwrite, listing_digest, open_run, read_manifest
 from toolkit.datasets.scan import Scan, Session, SkipReport
-from toolkit.image.bev import BEVConfig, mnth_image
+from toolkit.image.bev import BEVConfig, bev_record, mnth_image
 from toolkit.image.places import PlaceTable
+from toolkit.image.terrain import band_frame
 from toolkit.learn.inputs import places_record
 
 log = logging.getLogger(__name__)
@@ -64,9 +65,10 @@ def level_points(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
 
 
 def scan_image(scan: Scan, bev: BEVConfig, gravity_align: bool = True) -> np.ndarray:
-    """MNTH image float32 ``[H, W]`` of one scan (levelled by its pose first if asked)."""
+    """MNTH image float32 ``[H, W]`` of one scan (levelled by its pose first if asked; above
+    its own terrain when ``bev.terrain_cell_m`` is set, :mod:`toolkit.image.terrain`)."""
     points = level_points(scan.points, scan.pose) if gravity_align else scan.points
-    return mnth_image(points, bev)
+    return mnth_image(band_frame(points, bev), bev)
 
 
 def quantise(image: np.ndarray) -> np.ndarray:
@@ -229,7 +231,7 @@ def write_table(
 
 
 def stack_params(bev: BEVConfig, gravity_align: bool, preset: str | None = None) -> dict[str, Any]:
-    return {"bev": to_dict(bev), "gravity_align": gravity_align, "preset": preset}
+    return {"bev": bev_record(bev), "gravity_align": gravity_align, "preset": preset}
 
 
 def stack_key(params: dict[str, Any]) -> dict[str, Any]:
@@ -399,7 +401,7 @@ def _write_stack(
         session.stamps,
         session.traversals,
         params=params,
-        bev=to_dict(bev),
+        bev=bev_record(bev),
         source=source,
         meta=meta,
         empty=f"session {session.name}: no readable scan to preprocess",

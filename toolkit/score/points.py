@@ -13,6 +13,7 @@ import numpy as np
 from toolkit.datasets.scan import Scan
 from toolkit.image.bev import BEVConfig, cell_indices
 from toolkit.image.stacks import level_points
+from toolkit.image.terrain import band_frame
 from toolkit.score.metrics import check_maps
 from toolkit.truth.cells import CellTruth, in_band
 
@@ -98,6 +99,7 @@ def point_level(
         if labels.shape != (len(scan.points),):
             raise ValueError(f"scan {b}: {labels.shape} labels for {len(scan.points)} points")
         points = level_points(scan.points, scan.pose) if gravity_align else scan.points
+        points = band_frame(points, bev)
         band = in_band(points, bev)
         rows, cols, inside = cell_indices(points[band, :2], h, cell_m)
         pixel = rows[inside] * w + cols[inside]

@@ -13,6 +13,7 @@ import numpy as np
 from toolkit.datasets.scan import Scan
 from toolkit.image.bev import BEVConfig
 from toolkit.image.stacks import level_points
+from toolkit.image.terrain import band_frame
 from toolkit.truth.cells import CellTruth, cells_of, height_grid, in_band, truth_grid
 from toolkit.truth.groundtruth import GroundTruthConfig
 
@@ -53,8 +54,8 @@ def truth_exact(
     grid = truth_grid(bev, config.cell_m)
     pose = live_scan.pose if true_pose is None else np.asarray(true_pose, dtype=np.float64)
     map_points, map_labels = world.raycast(map_season, pose)
-    live = level_points(live_scan.points, live_scan.pose)
-    past = level_points(map_points, live_scan.pose)
+    live = band_frame(level_points(live_scan.points, live_scan.pose), bev)
+    past = band_frame(level_points(map_points, live_scan.pose), bev)
     live_h, live_occ = height_grid(live, grid)
     map_h, map_occ = height_grid(past, grid)
     live_changed = world_truth.is_changed(live_scan.labels, map_season, live_season)

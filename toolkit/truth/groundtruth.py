@@ -25,6 +25,7 @@ from toolkit.core.geometry import invert, transform_points
 from toolkit.datasets.scan import Scan, Session
 from toolkit.image.bev import BEVConfig
 from toolkit.image.stacks import level_points
+from toolkit.image.terrain import band_frame
 from toolkit.truth.cells import CellTruth, changed_cells, height_grid, seen_cells, truth_grid
 from toolkit.truth.registration import Registration, RegistrationConfig, register
 
@@ -160,8 +161,9 @@ def truth_from_scan(
         )
     pose = registration.transform if registration.accepted else prior
 
-    live_points = level_points(live.points, prior)
-    map_points = _into_live(world, pose, prior)
+    live_points = band_frame(level_points(live.points, prior), bev)
+    map_level = _into_live(world, pose, prior)
+    map_points = band_frame(map_level, bev)
     live_h, live_occ = height_grid(live_points, grid)
     map_h, map_occ = height_grid(map_points, grid)
     live_seen = map_seen = np.ones_like(live_occ)
@@ -170,7 +172,7 @@ def truth_from_scan(
         map_seen = map_occ.copy()
         for i, chunk in zip(near, chunks):
             origin = _into_live(map_session.poses[int(i)][None, :3, 3], pose, prior)[0, :2]
-            scan = _into_live(chunk, pose, prior)
+            scan = band_frame(_into_live(chunk, pose, prior), bev, terrain_from=map_level)
             map_seen |= seen_cells(scan, origin.astype(np.float64), grid, config.azimuth_bin_deg)
     th, tol = config.th_percent, config.tolerance_cells
     changed = changed_cells(live_h, map_h, live_occ, map_occ, th, tol, live_seen, map_seen)

@@ -24,6 +24,7 @@ from toolkit.datasets import open_session
 from toolkit.datasets.scan import Scan, Session
 from toolkit.image.bev import BEVConfig
 from toolkit.image.stacks import level_points
+from toolkit.image.terrain import band_frame
 from toolkit.truth.cells import CellTruth, cells_of, height_grid, in_band, seen_cells, truth_grid
 from toolkit.truth.groundtruth import GroundTruthConfig
 from toolkit.truth.paste import PASTE_FILE, PASTE_FORMAT, TRUTH_DIR
@@ -103,11 +104,16 @@ def truth_pasted(
     """Exact truth of one live scan of a pasted folder (module docstring)."""
     config = config or GroundTruthConfig()
     grid = truth_grid(bev, config.cell_m)
-    live_pts = level_points(live.points, live.pose)
+    live_lvl = level_points(live.points, live.pose)
+    live_pts = band_frame(live_lvl, bev)
     map_raw, origins = _map_points(live, maps, config.k_nearest)
-    map_pts = level_points(map_raw, live.pose)
+    map_pts = band_frame(level_points(map_raw, live.pose), bev)
     gone = removed_points(root, live)
-    gone_pts = level_points(gone, live.pose) if len(gone) else np.zeros((0, 4), np.float32)
+    gone_pts = (
+        band_frame(level_points(gone, live.pose), bev, terrain_from=live_lvl)
+        if len(gone)
+        else np.zeros((0, 4), np.float32)
+    )
     live_h, live_occ = height_grid(live_pts, grid)
     map_h, map_occ = height_grid(map_pts, grid)
     changed = cells_of(live_pts, point_changed(root, live) & in_band(live_pts, grid), grid)
@@ -129,11 +135,12 @@ def unobserved_changes(
 ) -> int:
     """Changed cells of the pasted objects that ``truth`` leaves out (observed by neither)."""
     grid = truth_grid(bev, config.cell_m)
-    live_pts = level_points(live.points, live.pose)
+    live_lvl = level_points(live.points, live.pose)
+    live_pts = band_frame(live_lvl, bev)
     every = cells_of(live_pts, point_changed(root, live) & in_band(live_pts, grid), grid)
     gone = removed_points(root, live)
     if len(gone):
-        gone_pts = level_points(gone, live.pose)
+        gone_pts = band_frame(level_points(gone, live.pose), bev, terrain_from=live_lvl)
         every |= cells_of(gone_pts, in_band(gone_pts, grid), grid)
     return int((every & ~truth.changed).sum())
 

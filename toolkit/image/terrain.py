@@ -1,0 +1,102 @@
+"""Height above the terrain a scan sees, for a height band that follows sloped ground.
+
+The BEV band keeps points by their height above *one* ground level under the sensor (``z +
+height_offset_m``, :mod:`toolkit.image.bev`). On flat ground that is height above ground
+everywhere; on a slope it is not, and two visits of one place from a few metres apart cut the
+band through different parts of the scene. Measured on BALM's revisit pair (2.3 m apart, ground
+tilted 2-6 deg in the levelled frames, its level under the sensor 0.2-0.4 m apart): only 41-60%
+of the live image's occupied pixels lie within a pixel of its map twin's, against 86-97% on its
+consecutive frames; with heights taken above each scan's own terrain (this module) 79-87%.
+
+Each scan's terrain is estimated from its own levelled points, so no model travels with a
+stack: on square cells of ``cell_m`` (the image window and one cell beyond), the
+:data:`PERCENTILE` th percentile of the heights of cells holding at least :data:`MIN_POINTS`
+points (ground returns dominate the low end of a cell that objects also occupy); a cell with
+fewer takes its nearest estimated cell. Points are then moved to their height above that
+terrain, and the band keeps ``z_min_m <= z + height_offset_m <= z_max_m`` as before (the
+offset is 0 for terrain-relative stacks). Images, the exact and pasted truths and DUFOMap's
+rasters all go through :func:`band_frame`, so they agree on every point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy import ndimage
+
+if TYPE_CHECKING:
+    from toolkit.image.bev import BEVConfig
+
+#: Low-end percentile of a cell's heights taken as its ground.
+PERCENTILE = 5.0
+#: Fewest points for a cell's own ground estimate.
+MIN_POINTS = 10
+
+
+@dataclass(frozen=True)
+class Terrain:
+    """Ground height [m] per ``cell_m`` cell of a square window of side ``cells * cell_m``
+    centred on the sensor (levelled frame), every cell filled."""
+
+    heights: np.ndarray
+    cell_m: float
+
+    def below(self, xy: np.ndarray) -> np.ndarray:
+        """float32 ``[N]``: the ground height under each point ``[N, >=2]`` (points outside
+        the window take the nearest edge cell)."""
+        ij = self._cells(np.asarray(xy)[:, :2])
+        return self.heights[ij[:, 0], ij[:, 1]].astype(np.float32)
+
+    def _cells(self, xy: np.ndarray) -> np.ndarray:
+        n = self.heights.shape[0]
+        ij = np.floor(xy.astype(np.float64) / self.cell_m + n / 2).astype(np.int64)
+        return np.clip(ij, 0, n - 1)
+
+
+def estimate_terrain(levelled: np.ndarray, extent_m: float, cell_m: float) -> Terrain | None:
+    """The terrain of levelled points ``[N, >=3]`` over a window of ``extent_m`` (plus a cell
+    each side), or None when no cell holds :data:`MIN_POINTS` points."""
+    n = int(np.ceil(extent_m / cell_m)) + 2
+    probe = Terrain(np.zeros((n, n)), cell_m)
+    pts = np.asarray(levelled)
+    ij = probe._cells(pts[:, :2])
+    flat = ij[:, 0] * n + ij[:, 1]
+    order = np.argsort(flat, kind="stable")
+    flat, z = flat[order], pts[order, 2].astype(np.float64)
+    starts = np.flatnonzero(np.r_[True, flat[1:] != flat[:-1]]) if len(flat) else flat[:0]
+    ends = np.r_[starts[1:], len(flat)].astype(np.int64)
+    heights = np.full(n * n, np.nan)
+    for a, b in zip(starts, ends):
+        if b - a >= MIN_POINTS:
+            heights[flat[a]] = np.percentile(z[a:b], PERCENTILE)
+    grid = heights.reshape(n, n)
+    missing = np.isnan(grid)
+    if missing.all():
+        return None
+    nearest = ndimage.distance_transform_edt(missing, return_distances=False, return_indices=True)
+    return Terrain(grid[tuple(nearest)], cell_m)
+
+
+def above_terrain(levelled: np.ndarray, terrain: Terrain | None) -> np.ndarray:
+    """Levelled points with ``z`` replaced by their height above ``terrain`` (a copy; None:
+    unchanged, a scan with no ground to estimate keeps its sensor-relative heights)."""
+    if terrain is None or not len(levelled):
+        return levelled
+    out = np.array(levelled, dtype=np.float32, copy=True)
+    out[:, 2] -= terrain.below(out)
+    return out
+
+
+def band_frame(
+    levelled: np.ndarray, bev: BEVConfig, terrain_from: np.ndarray | None = None
+) -> np.ndarray:
+    """Levelled points in the frame the band of ``bev`` is tested in: unchanged for a
+    sensor-relative band, above the terrain of ``terrain_from`` (default: the points
+    themselves) when ``bev.terrain_cell_m`` is set (e.g. a scan's removed objects above the
+    terrain of the scan they were cut from)."""
+    if not bev.terrain_cell_m:
+        return levelled
+    source = levelled if terrain_from is None else terrain_from
+    return above_terrain(levelled, estimate_terrain(source, bev.extent_m, bev.terrain_cell_m))
