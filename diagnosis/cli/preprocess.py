@@ -43,7 +43,11 @@ def run(args: argparse.Namespace) -> int:
     assert bev is not None  # preprocess always rasterises BEV images
     print(
         f"stacks in {result.out}  ({bev.size}x{bev.size} px at {bev.resolution_m} m, "
-        f"height offset {bev.height_offset_m:.2f} m)"
+        + (
+            f"heights above each scan's terrain on {bev.terrain_cell_m:g} m cells)"
+            if bev.terrain_cell_m
+            else f"height offset {bev.height_offset_m:.2f} m)"
+        )
     )
     print(f"{'session':<14}{'images':>8}{'in places':>11}{'skipped':>9}")
     for name, stack in result.stacks.items():
