@@ -17,8 +17,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
-from toolkit.core.config import to_dict
 from toolkit.core.errors import ConfigError
+from toolkit.image.bev import bev_record
 from toolkit.image.places import PlaceTable
 
 #: Compared in this order; the first that differs is named.
@@ -30,6 +30,7 @@ FIELDS = (
     "bev.z_min_m",
     "bev.z_max_m",
     "bev.height_offset_m",
+    "bev.terrain_cell_m",
     "gravity_align",
     "places.cell_m",
     "places.origin_x_m",
@@ -77,7 +78,7 @@ def stack_inputs(stack: Any, places: PlaceTable | None = None) -> dict[str, Any]
     record: dict[str, Any] = {
         "representation": representation,
         "shape": list(stack.shape),
-        "bev": to_dict(stack.bev) if stack.bev is not None else None,
+        "bev": bev_record(stack.bev) if stack.bev is not None else None,
         "gravity_align": params.get("gravity_align"),
         "preset": params.get("preset"),
     }

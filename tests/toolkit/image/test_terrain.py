@@ -129,3 +129,12 @@ def test_the_pasted_truth_above_flat_ground_marks_the_sensor_bands_cells(tmp_pat
         agree = (ta.changed == tb.changed).mean()
         overlap = (ta.changed & tb.changed).sum() / ta.changed.sum()
         assert agree > 0.999 and overlap > 0.9
+
+
+def test_a_model_for_another_terrain_cell_is_refused() -> None:
+    from toolkit.learn.inputs import check_inputs
+
+    made = {"bev": bev_record(BEVConfig(terrain_cell_m=2.0))}
+    check_inputs(made, made, "model", "stacks")
+    with pytest.raises(ConfigError, match="terrain_cell_m 2.0.*has 4.0"):
+        check_inputs(made, {"bev": bev_record(BEVConfig(terrain_cell_m=4.0))}, "model", "stacks")
