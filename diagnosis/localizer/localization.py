@@ -14,7 +14,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -57,6 +57,9 @@ class LocalizeConfig:
     refine: bool = param(False, "refine the coarse pose by registration and report errors")
     refine_queries: int = param(
         40, "query scans per set to refine (registration is costly)", ">= 1"
+    )
+    refine_method: Literal["icp", "kiss-icp"] = param(
+        "icp", "registration of the refine step: icp (open3d, multi-scale) or kiss-icp (the peer)"
     )
 
     def __post_init__(self) -> None:
@@ -221,7 +224,9 @@ def _retrieval(
             for name, ranker in rankers.items()
         ]
         if config.refine:
-            report.refinement[qs.name] = refine_poses(stacks, loc, qs, config.refine_queries)
+            report.refinement[qs.name] = refine_poses(
+                stacks, loc, qs, config.refine_queries, config.refine_method
+            )
 
 
 def _raw_neighbours(raw: DescriptorIndex) -> Any:
@@ -235,12 +240,19 @@ def _raw_neighbours(raw: DescriptorIndex) -> Any:
 
 
 def refine_poses(
-    stacks: PreprocessResult, loc: RetrievalLocalizer, qs: QuerySet, n: int
+    stacks: PreprocessResult,
+    loc: RetrievalLocalizer,
+    qs: QuerySet,
+    n: int,
+    method: Literal["icp", "kiss-icp"] = "icp",
 ) -> dict[str, float]:
-    """Coarse pose (top-1 neighbour's) vs. after registering the live scan to that map scan."""
+    """Coarse pose (top-1 neighbour's) vs. after registering the live scan to that map scan
+    with ``method`` (``benchmarks/bench_registration.py`` compares the two)."""
     from toolkit.truth.registration import RegistrationConfig, register
 
-    refine_config = RegistrationConfig(global_fallback=False, voxel_sizes_m=(2.0, 1.0, 0.5, 0.25))
+    refine_config = RegistrationConfig(
+        method=method, global_fallback=False, voxel_sizes_m=(2.0, 1.0, 0.5, 0.25)
+    )
 
     picks = qs.indices[np.linspace(0, len(qs.indices) - 1, min(n, len(qs.indices))).astype(int)]
     live_session = _session(stacks, qs.stack.session)
