@@ -38,6 +38,8 @@ PREPROCESS_KIND = "preprocess output"
 #: Sensor-origin height above ground per format where the dataset documents it (KITTI:
 #: HDL-64E 1.73 m, KITTI setup page). Others are estimated from the clouds.
 KNOWN_HEIGHT_OFFSETS_M = {"kitti": 1.73}
+#: Spread of the sampled scans' ground levels [m] above which preprocess suggests the terrain band.
+SLOPED_SPREAD_M = 0.5
 
 
 @dataclass(frozen=True)
@@ -124,6 +126,14 @@ def estimate_height_offset(session: Session, samples: int = 8) -> float:
             levels.append(float(np.percentile(near, 5)))
     if not levels:
         raise DatasetError(f"session {session.name}: cannot estimate the ground level")
+    spread = max(levels) - min(levels)
+    if spread > SLOPED_SPREAD_M:  # BALM: 1.5 m; the simulated worlds: 0.05-0.07 m
+        log.warning(
+            "session %s: the ground under the sensor lies %.1f m higher in some scans than in "
+            "others (sloped ground?): one height offset cuts the band differently per scan; "
+            "`--terrain-cell-m 2` keeps heights above each scan's own terrain",
+            session.name, spread,
+        )  # fmt: skip
     return -float(np.median(levels))
 
 

@@ -3,6 +3,8 @@ identity with the sensor-relative band, holes, refusals, and the truths that fol
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -138,3 +140,20 @@ def test_a_model_for_another_terrain_cell_is_refused() -> None:
     check_inputs(made, made, "model", "stacks")
     with pytest.raises(ConfigError, match="terrain_cell_m 2.0.*has 4.0"):
         check_inputs(made, {"bev": bev_record(BEVConfig(terrain_cell_m=4.0))}, "model", "stacks")
+
+
+def test_preprocess_suggests_the_terrain_band_on_sloped_ground(
+    shared_path: Callable[[str], Path], tiny_world: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """BALM's sampled scans see the ground under the sensor 1.5 m apart (sloped): the height
+    estimate says so and names the flag; the simulated world's (0.05 m) says nothing."""
+    from toolkit.datasets import open_session
+    from toolkit.image.preprocess import estimate_height_offset
+
+    balm = open_session("pcd", shared_path("balm_realworld_subset"), "scans")
+    with caplog.at_level(logging.WARNING, logger="toolkit.image.preprocess"):
+        estimate_height_offset(balm)
+        sim = estimate_height_offset(open_session("nclt", tiny_world, "2012-01-22"))
+    warned = [r.getMessage() for r in caplog.records]
+    assert len(warned) == 1 and "scans" in warned[0] and "--terrain-cell-m" in warned[0]
+    assert sim == pytest.approx(0.5, abs=0.1)
