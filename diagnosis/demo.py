@@ -49,7 +49,7 @@ log = logging.getLogger(__name__)
 T = TypeVar("T")
 
 # DemoConfig and demo_config live in diagnosis.demo_settings; users import them from here too
-__all__ = ["DemoConfig", "DemoResult", "demo_config", "run_demo"]
+__all__ = ["DemoConfig", "DemoResult", "demo_config", "demo_key", "run_demo"]
 
 
 @dataclass(frozen=True)
@@ -134,13 +134,22 @@ def run_demo(
     """
     config = config or DemoConfig()
     out = Path(out)
-    key = {k: v for k, v in to_dict(config).items() if k != "device"}
+    key = demo_key(config)
     reads = [config.data] if config.data else []
     with open_run(out, DEMO_KIND, key, overwrite=overwrite, reads=reads) as run:
         run.begin()
         result = _run_demo(out, config, progress)
         run.commit(files=["config.json", "metrics.json", result.report.name])
     return result
+
+
+def demo_key(config: DemoConfig) -> dict[str, Any]:
+    """What a demo folder is keyed by: the configuration but the device (``terrain_cell_m``
+    only when set, so demo folders made before the field still resume)."""
+    key = {k: v for k, v in to_dict(config).items() if k != "device"}
+    if not config.terrain_cell_m:
+        del key["terrain_cell_m"]
+    return key
 
 
 def _run_demo(out: Path, config: DemoConfig, progress: bool) -> DemoResult:
@@ -152,7 +161,9 @@ def _run_demo(out: Path, config: DemoConfig, progress: bool) -> DemoResult:
 
     sim = stages.run("simulate", lambda: demo_world(data, config, progress))
     truth = "exact" if sim is not None else "data"  # a real dataset has no exact truth
-    stacks = stages.run("preprocess", lambda: preprocess(data, progress=progress))
+    stacks = stages.run(
+        "preprocess", lambda: preprocess(data, config=config.band(), progress=progress)
+    )
     realism = stages.run("realism", lambda: steps.realism(data, out, config))
     classifier, descriptor = _train(stages, stacks, runs, config, progress)
     localization = stages.run(

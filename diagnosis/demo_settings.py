@@ -24,6 +24,10 @@ class DemoConfig:
         "", "an existing dataset root to run on: a simulated world, or an NCLT-layout folder"
     )
     device: Literal["auto", "cpu", "cuda"] = param("auto", "auto, cpu or cuda")
+    terrain_cell_m: float = param(
+        0.0, "heights above each scan's own terrain on cells of this side [m] (sloped real "
+        "ground, --data; 0: above one level under the sensor)", ">= 0",
+    )  # fmt: skip
     pairs: tuple[str, ...] = param(NCLT_PAIRS, "season pairs MAP:LIVE (seed 001's WI-SP, ...)")
     classifier_epochs: int = param(6, "classifier training epochs (map season)", ">= 1")
     descriptor_epochs: int = param(5, "descriptor training epochs (map season)", ">= 1")
@@ -116,9 +120,15 @@ class DemoConfig:
         if self.data and not Path(self.data).is_dir():
             raise ConfigError(f"data {self.data}: does not exist (give a dataset root folder)")
 
+    def band(self) -> PreprocessConfig:
+        """The diagnosed localizers' stacks: the default preset (above the terrain if asked)."""
+        return PreprocessConfig(terrain_cell_m=self.terrain_cell_m)
+
     def tall_band(self) -> PreprocessConfig:
         """The localization descriptor's stacks: the default preset up to ``localization_z_max_m``."""
-        return PreprocessConfig(z_max_m=self.localization_z_max_m)
+        return PreprocessConfig(
+            z_max_m=self.localization_z_max_m, terrain_cell_m=self.terrain_cell_m
+        )
 
 
 DEMO_PRESETS: dict[str, dict[str, Any]] = {

@@ -15,6 +15,7 @@ from diagnosis.report.demo_report import summary_text
 from tests.browser import CHROMIUM, load_page
 from toolkit.core.errors import ConfigError
 from toolkit.core.io import to_json
+from toolkit.image.preprocess import PreprocessConfig
 
 
 @pytest.fixture(scope="module")
@@ -220,3 +221,19 @@ def test_the_localization_descriptor_has_its_own_preset_epochs_and_band() -> Non
         demo_config(localization_preset="fast")
     with pytest.raises(ConfigError, match="localization_z_max_m 0.3: .*z_min_m < z_max_m"):
         demo_config(localization_z_max_m=0.3)
+
+
+def test_the_terrain_band_reaches_both_stacks_and_only_a_set_one_enters_the_key() -> None:
+    """--terrain-cell-m is passed to the band's and the tall stacks' preprocess; a demo without
+    it keys its folder as before the field (an old demo folder still resumes)."""
+    from diagnosis.demo import demo_key
+
+    sloped = demo_config("quick", terrain_cell_m=2.0)
+    assert (
+        sloped.band().bev(0.0).terrain_cell_m == sloped.tall_band().bev(0.0).terrain_cell_m == 2.0
+    )
+    assert demo_config("quick").band() == PreprocessConfig()
+    assert "terrain_cell_m" not in demo_key(demo_config()) and "device" not in demo_key(sloped)
+    assert demo_key(sloped)["terrain_cell_m"] == 2.0
+    with pytest.raises(ConfigError, match="terrain_cell_m"):
+        demo_config("quick", terrain_cell_m=-1.0)
