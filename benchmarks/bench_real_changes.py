@@ -23,8 +23,10 @@ sessions (``cpu`` preset), and scores against the pasted exact truth:
 
 each beside random and the best no-localizer baseline (occupancy, sparsity, range, nearness
 of the live image), with paired-bootstrap 95% intervals over the live images of all trials,
-and the default and learned rows over DUFOMap. Work (the sim classifier and change networks,
-pasted folders, the own-map networks) is kept in ``--work``.
+and the default and learned rows over DUFOMap. Heights are above each scan's own terrain
+(``--terrain-cell-m``, 2 m cells; 0: above one estimated sensor height, as before). Work (the
+sim classifier and change networks, pasted folders, the own-map networks) is kept in
+``--work``.
 
     python benchmarks/bench_real_changes.py                 # trials 0-3 (seen in development)
     python benchmarks/bench_real_changes.py --trials 4 5 6 7  # held out
@@ -98,6 +100,11 @@ TWINS = 3  # map views compared (the map halves hold 3-6 scans)
 #: mAP KITTI / BALM consecutive / revisit: default 0.692 / 0.197 / 0.202, every scan 0.720 /
 #: 0.472 / 0.202, fine with every scan 0.722 / 0.433 / 0.814, paper 0.681 / 0.430 / 0.715)
 DUFOMAP = replace(DUFOMAP_PRESETS["fine"], map_every=1, live_every=1)
+#: heights above each scan's own terrain (toolkit.image.terrain): BALM's ground slopes 2-6 deg,
+#: so one sensor height cut the revisit's two visits differently (cell mAP of the default
+#: evidence 0.118 -> 0.293, trials 0-3; the learned evidence over the untrained network on BALM
+#: consecutive 0.95 -> 1.04, held out 0.97 -> 1.06; KITTI's flat road about the same)
+TERRAIN_CELL_M = 2.0
 
 
 def sim_world(work: Path) -> Any:
@@ -321,7 +328,7 @@ def main() -> None:
                     help="steps of the change network trained on the tiny world's map season")  # fmt: skip
     ap.add_argument("--own-net-steps", type=int, default=50,
                     help="steps of the change network trained on each real map session")  # fmt: skip
-    ap.add_argument("--terrain-cell-m", type=float, default=0.0,
+    ap.add_argument("--terrain-cell-m", type=float, default=TERRAIN_CELL_M,
                     help="heights above each scan's own terrain on cells of this side [m] "
                     "(0: above one estimated sensor height)")  # fmt: skip
     ap.add_argument("--resamples", type=int, default=1000)
