@@ -38,6 +38,15 @@ from toolkit.image.preprocess import open_stacks
 from toolkit.learn.splits import SplitConfig
 
 
+def default_index_dir(checkpoint: str | Path, session: str) -> Path:
+    """``<run>/index/<session>`` for a run's ``best`` checkpoint, ``<run>/index/<stem>/<session>``
+    for any other (two checkpoints of one run evaluated at once raced on one folder, each
+    replacing the other's index)."""
+    path = Path(checkpoint)
+    index = path.parent / "index"
+    return index / session if path.stem == "best" else index / path.stem / session
+
+
 def season_table(
     stacks_dir: str | Path,
     checkpoint: str | Path,
@@ -55,7 +64,8 @@ def season_table(
 
     Args:
         stacks_dir: a ``mapdiag preprocess`` folder.
-        checkpoint: the descriptor; its index is built in ``index_dir`` (default: beside it).
+        checkpoint: the descriptor; its index is built in ``index_dir`` (default: beside it,
+            :func:`default_index_dir`).
         yaws_deg: query yaws [deg] (the sensor's turn, left positive).
         baselines: also raw BEV and Scan Context; ``baseline_cache`` (a dict, filled here)
             keeps their hits between calls on the same stacks.
@@ -63,7 +73,7 @@ def season_table(
     """
     stacks = open_stacks(stacks_dir)
     ms = stacks.map_session
-    index_dir = Path(index_dir or Path(checkpoint).parent / "index" / ms)
+    index_dir = Path(index_dir or default_index_dir(checkpoint, ms))
     index_for_session(stacks, checkpoint, ms, index_dir, device="cpu", progress=False)
     loc = RetrievalLocalizer.from_files(checkpoint, index_dir, stacks.out / "places.csv", "cpu")
     db, map_stack = loc.index, stacks.stacks[ms]

@@ -48,3 +48,16 @@ def test_every_set_and_method_with_intervals_and_yaws(
     assert len(cache) == 8 and (tmp_path / "t.json").exists()
     print(render_table(table))
     assert "Scan Context" in capsys.readouterr().out
+
+
+def test_each_checkpoint_of_a_run_gets_its_own_index(tmp_path: Path) -> None:
+    """best keeps ``index/<session>``; last (or any other) its own folder, so evaluating both
+    at once no longer replaces one's index under the other."""
+    from diagnosis.localizer.season_table import default_index_dir
+
+    run = tmp_path / "run"
+    assert default_index_dir(run / "best.safetensors", "S") == run / "index" / "S"
+    assert default_index_dir(run / "last.safetensors", "S") == run / "index" / "last" / "S"
+    assert default_index_dir(run / "best.safetensors", "S") != default_index_dir(
+        run / "epoch3.safetensors", "S"
+    )
