@@ -12,7 +12,8 @@ Each scan's terrain is estimated from its own levelled points, so no model trave
 stack: on square cells of ``cell_m`` (the image window and one cell beyond), the
 :data:`PERCENTILE` th percentile of the heights of cells holding at least :data:`MIN_POINTS`
 points (ground returns dominate the low end of a cell that objects also occupy); a cell with
-fewer takes its nearest estimated cell. Points are then moved to their height above that
+fewer takes its nearest estimated cell; no cell lies more than :data:`MAX_RISE` x ``cell_m``
+above its lowest neighbour. Points are then moved to their height above that
 terrain, and the band keeps ``z_min_m <= z + height_offset_m <= z_max_m`` as before (the
 offset is 0 for terrain-relative stacks). Images, the exact and pasted truths and DUFOMap's
 rasters all go through :func:`band_frame`, so they agree on every point.
@@ -33,6 +34,10 @@ if TYPE_CHECKING:
 PERCENTILE = 5.0
 #: Fewest points for a cell's own ground estimate.
 MIN_POINTS = 10
+#: Steepest rise of the terrain [m per m] from a cell to its neighbours: a cell that holds only
+#: a wall (its foot hidden) would otherwise take the wall's low points as its ground and drop
+#: the wall from the band (seen on BALM: "ground" 2-8 m up next to buildings).
+MAX_RISE = 0.3
 
 
 @dataclass(frozen=True)
@@ -76,7 +81,19 @@ def estimate_terrain(levelled: np.ndarray, extent_m: float, cell_m: float) -> Te
     if missing.all():
         return None
     nearest = ndimage.distance_transform_edt(missing, return_distances=False, return_indices=True)
-    return Terrain(grid[tuple(nearest)], cell_m)
+    return Terrain(limit_rise(grid[tuple(nearest)], MAX_RISE * cell_m), cell_m)
+
+
+def limit_rise(heights: np.ndarray, step_m: float) -> np.ndarray:
+    """``heights`` lowered until no cell lies more than ``step_m`` above any of its eight
+    neighbours (the largest such surface below them; each pass moves the bound a cell)."""
+    out = np.asarray(heights, dtype=np.float64)
+    for _ in range(max(out.shape)):
+        bound = np.minimum(out, ndimage.minimum_filter(out, size=3, mode="nearest") + step_m)
+        if np.array_equal(bound, out):
+            break
+        out = bound
+    return out
 
 
 def above_terrain(levelled: np.ndarray, terrain: Terrain | None) -> np.ndarray:

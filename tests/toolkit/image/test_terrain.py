@@ -17,7 +17,14 @@ from toolkit.core.config import replace
 from toolkit.core.errors import ConfigError
 from toolkit.image.bev import BEVConfig, bev_record, cell_indices, mnth_image
 from toolkit.image.preprocess import PreprocessConfig
-from toolkit.image.terrain import Terrain, above_terrain, band_frame, estimate_terrain
+from toolkit.image.terrain import (
+    MAX_RISE,
+    Terrain,
+    above_terrain,
+    band_frame,
+    estimate_terrain,
+    limit_rise,
+)
 from toolkit.truth.pasted import truths_pasted
 
 SMALL = BEVConfig(size=16, resolution_m=0.5)  # an 8 m window
@@ -34,12 +41,13 @@ def ground_grid(extent_m: float, step_m: float, height: object) -> np.ndarray:
 
 
 def test_stepped_ground_known_answer() -> None:
-    """Ground flat within each 2 m cell and stepping between cells: objects 1 m above their
-    own cell's ground come out at exactly 1 m, the ground at 0."""
+    """Ground flat within each 2 m cell and stepping between cells (at most 0.55 m between
+    neighbours, within MAX_RISE): objects 1 m above their own cell's ground come out at exactly
+    1 m, the ground at 0."""
     cell = 2.0
 
     def step(x: float, y: float) -> float:
-        return float(0.25 * np.floor(x / cell) - 0.5 * np.floor(y / cell) - 1.75)
+        return float(0.25 * np.floor(x / cell) - 0.3 * np.floor(y / cell) - 1.75)
 
     ground = ground_grid(SMALL.extent_m, 0.25, step)  # 64 points a cell
     objects = np.array([[1.1, 0.3, step(1.1, 0.3) + 1.0, 0], [-2.9, 3.7, step(-2.9, 3.7) + 1.0, 0]],
@@ -58,6 +66,24 @@ def test_a_cell_without_ground_takes_its_nearest_estimate() -> None:
     assert estimate_terrain(pts[:5], 8.0, 2.0) is None  # no cell holds enough points
     few = pts[:5]
     assert above_terrain(few, None) is few  # nothing to stand on: heights as they were
+
+
+def test_a_wall_without_its_foot_keeps_its_lower_part_in_the_band() -> None:
+    """A 2 m cell holding only a wall from 2.5 m up (its foot hidden) does not take the wall as
+    its ground: its terrain stays within MAX_RISE x cell of its neighbours' (flat, -1.8 m), so
+    the wall's points from 0.5 m above that are in the band."""
+    ground = ground_grid(SMALL.extent_m, 0.25, lambda x, y: -1.8)
+    ground = ground[
+        ~((ground[:, 0] >= 2) & (ground[:, 0] < 4) & (ground[:, 1] >= 0) & (ground[:, 1] < 2))
+    ]
+    z = np.linspace(0.7, 3.0, 60)  # 2.5-4.8 m above the ground
+    wall = np.c_[np.full(60, 3.0), np.full(60, 1.0), z, np.zeros(60)].astype(np.float32)
+    terrain = estimate_terrain(np.r_[ground, wall], SMALL.extent_m, 2.0)
+    assert terrain is not None
+    below = terrain.below(wall[:1])[0]
+    assert below == pytest.approx(-1.8 + MAX_RISE * 2.0, abs=1e-6)
+    without = limit_rise(np.array([[0.0, 5.0], [0.0, 0.0]]), 0.6)
+    np.testing.assert_allclose(without, [[0.0, 0.6], [0.0, 0.0]])
 
 
 @settings(max_examples=25, deadline=None)
