@@ -14,6 +14,8 @@ NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.i
 
 #: Notebooks that need every query season driven twice (an update and an evaluation half).
 TWICE = {"05_map_maintenance"}
+#: Notebooks on the real scans of ``shared/data`` (skipped without them).
+REAL = {"07_real_scans_terrain"}
 
 
 def test_the_notebooks_are_there() -> None:
@@ -54,6 +56,8 @@ def test_notebook_runs(
         monkeypatch.setenv(key, value)
     if path.stem in TWICE:
         monkeypatch.setenv("MAPDIAG_DATA", str(request.getfixturevalue("tiny_world_twice")))
+    if path.stem in REAL:
+        monkeypatch.setenv("MAPDIAG_SHARED_DATA", str(request.getfixturevalue("shared_data")))
     nb = nbformat.read(path, as_version=4)
     client = NotebookClient(
         nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
