@@ -102,8 +102,8 @@ TWINS = 3  # map views compared (the map halves hold 3-6 scans)
 DUFOMAP = replace(DUFOMAP_PRESETS["fine"], map_every=1, live_every=1)
 #: heights above each scan's own terrain (toolkit.image.terrain): BALM's ground slopes 2-6 deg,
 #: so one sensor height cut the revisit's two visits differently (cell mAP of the default
-#: evidence 0.118 -> 0.293, trials 0-3; the learned evidence over the untrained network on BALM
-#: consecutive 0.95 -> 1.04, held out 0.97 -> 1.06; KITTI's flat road about the same)
+#: evidence 0.118 -> 0.709, trials 0-3; the learned evidence over the untrained network on BALM
+#: consecutive 0.95 -> 1.01, held out 0.97 -> 1.03; KITTI's flat road about the same)
 TERRAIN_CELL_M = 2.0
 
 

@@ -6,7 +6,7 @@ everywhere; on a slope it is not, and two visits of one place from a few metres 
 band through different parts of the scene. Measured on BALM's revisit pair (2.3 m apart, ground
 tilted 2-6 deg in the levelled frames, its level under the sensor 0.2-0.4 m apart): only 41-60%
 of the live image's occupied pixels lie within a pixel of its map twin's, against 86-97% on its
-consecutive frames; with heights taken above each scan's own terrain (this module) 79-87%.
+consecutive frames; with heights taken above each scan's own terrain (this module) 91-93%.
 
 Each scan's terrain is estimated from its own levelled points, so no model travels with a
 stack: on square cells of ``cell_m`` (the image window and one cell beyond), the
