@@ -67,21 +67,36 @@ def estimate_terrain(levelled: np.ndarray, extent_m: float, cell_m: float) -> Te
     probe = Terrain(np.zeros((n, n)), cell_m)
     pts = np.asarray(levelled)
     ij = probe._cells(pts[:, :2])
-    flat = ij[:, 0] * n + ij[:, 1]
-    order = np.argsort(flat, kind="stable")
-    flat, z = flat[order], pts[order, 2].astype(np.float64)
-    starts = np.flatnonzero(np.r_[True, flat[1:] != flat[:-1]]) if len(flat) else flat[:0]
-    ends = np.r_[starts[1:], len(flat)].astype(np.int64)
     heights = np.full(n * n, np.nan)
-    for a, b in zip(starts, ends):
-        if b - a >= MIN_POINTS:
-            heights[flat[a]] = np.percentile(z[a:b], PERCENTILE)
+    cells, values = cell_percentiles(ij[:, 0] * n + ij[:, 1], pts[:, 2], PERCENTILE, MIN_POINTS)
+    heights[cells] = values
     grid = heights.reshape(n, n)
     missing = np.isnan(grid)
     if missing.all():
         return None
     nearest = ndimage.distance_transform_edt(missing, return_distances=False, return_indices=True)
     return Terrain(limit_rise(grid[tuple(nearest)], MAX_RISE * cell_m), cell_m)
+
+
+def cell_percentiles(
+    cell: np.ndarray, z: np.ndarray, q: float, min_count: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The cells holding at least ``min_count`` values and the ``q`` th percentile of each
+    one's ``z``, equal to ``np.percentile`` (its linear rule) cell by cell, in one sort."""
+    order = np.lexsort((z, cell))
+    cell, z = cell[order], np.asarray(z, dtype=np.float64)[order]
+    if not len(cell):
+        return cell, z
+    starts = np.flatnonzero(np.r_[True, cell[1:] != cell[:-1]])
+    counts = np.diff(np.r_[starts, len(cell)])
+    keep = counts >= min_count
+    starts, counts = starts[keep], counts[keep]
+    pos = (counts - 1) * (q / 100.0)
+    low = np.floor(pos).astype(np.int64)
+    t = pos - low
+    a, b = z[starts + low], z[starts + np.minimum(low + 1, counts - 1)]
+    value = np.where(t >= 0.5, b - (b - a) * (1 - t), a + (b - a) * t)  # numpy's own lerp
+    return cell[starts], value
 
 
 def limit_rise(heights: np.ndarray, step_m: float) -> np.ndarray:

@@ -22,6 +22,7 @@ from toolkit.image.terrain import (
     Terrain,
     above_terrain,
     band_frame,
+    cell_percentiles,
     estimate_terrain,
     limit_rise,
 )
@@ -183,3 +184,20 @@ def test_preprocess_suggests_the_terrain_band_on_sloped_ground(
     warned = [r.getMessage() for r in caplog.records]
     assert len(warned) == 1 and "scans" in warned[0] and "--terrain-cell-m" in warned[0]
     assert sim == pytest.approx(0.5, abs=0.1)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**16),
+    q=st.sampled_from([5.0, 10.0, 50.0, 97.0]),
+    min_count=st.integers(1, 12),
+)
+def test_cell_percentiles_equal_numpy_cell_by_cell(seed: int, q: float, min_count: int) -> None:
+    rng = np.random.default_rng(seed)
+    cell = rng.integers(0, 30, 400)
+    z = np.round(rng.normal(0, 2, 400), 1)  # ties within cells
+    cells, values = cell_percentiles(cell, z, q, min_count)
+    expect = {c: np.percentile(z[cell == c], q) for c in np.unique(cell)
+              if (cell == c).sum() >= min_count}  # fmt: skip
+    assert cells.tolist() == sorted(expect)
+    assert values.tolist() == [expect[c] for c in cells.tolist()]
