@@ -105,6 +105,10 @@ DUFOMAP = replace(DUFOMAP_PRESETS["fine"], map_every=1, live_every=1)
 #: evidence 0.118 -> 0.709, trials 0-3; the learned evidence over the untrained network on BALM
 #: consecutive 0.95 -> 1.01, held out 0.97 -> 1.03; KITTI's flat road about the same)
 TERRAIN_CELL_M = 2.0
+#: farthest an object is pasted from the scan it is placed by [m] (PasteConfig's default); on
+#: the revisit's clean band the pasted objects are then nearly all that is near the sensor, and
+#: the nearness baseline scores 0.96-0.98 (``--paste-max-range-m 35`` spreads them out)
+PASTE_RANGE_M = 20.0
 
 
 def sim_world(work: Path) -> Any:
@@ -169,17 +173,20 @@ def ground_offset(fmt: str, root: Path, session: str, indices: list[int]) -> flo
 def run_trial(
     name: str, trial: int, work: Path, sim: ClassifierLocalizer, untrained: ClassifierLocalizer,
     nets: dict[str, Path], own_steps: int, terrain_cell_m: float = 0.0,
+    max_range_m: float = PASTE_RANGE_M,
 ) -> dict[str, Any]:  # fmt: skip
     """Paste, preprocess, truth, every method's maps for one trial of one set (``nets``: the
     change networks not trained on this trial's map, by row; ``terrain_cell_m``: the band
-    above each scan's own terrain instead of one estimated sensor height)."""
+    above each scan's own terrain instead of one estimated sensor height; ``max_range_m``: the
+    farthest an object is pasted from its scan)."""
     folder, fmt, session, m_idx, l_idx = SETS[name]
     band = f"-terrain{terrain_cell_m:g}" if terrain_cell_m else ""
-    here = work / name.replace(" ", "-") / f"trial{trial}{band}"
+    reach = f"-range{max_range_m:g}" if max_range_m != PASTE_RANGE_M else ""
+    here = work / name.replace(" ", "-") / f"trial{trial}{band}{reach}"
     pasted = here / "pasted"
     paste_changes(
         DATA / folder, pasted, format=fmt, session=session, map_scans=m_idx, live_scans=l_idx,
-        config=PasteConfig(seed=trial),
+        config=PasteConfig(seed=trial, max_range_m=max_range_m),
     )  # fmt: skip
     offset = None if terrain_cell_m else ground_offset(fmt, DATA / folder, session, m_idx + l_idx)
     config = PreprocessConfig(
@@ -331,6 +338,8 @@ def main() -> None:
     ap.add_argument("--terrain-cell-m", type=float, default=TERRAIN_CELL_M,
                     help="heights above each scan's own terrain on cells of this side [m] "
                     "(0: above one estimated sensor height)")  # fmt: skip
+    ap.add_argument("--paste-max-range-m", type=float, default=PASTE_RANGE_M,
+                    help="farthest an object is pasted from its scan [m]")  # fmt: skip
     ap.add_argument("--resamples", type=int, default=1000)
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(message)s")
@@ -355,13 +364,14 @@ def main() -> None:
     cfg = ProtocolConfig(resamples=args.resamples)
     results: dict[str, Any] = {
         "trials": args.trials, "classifier": str(ckpt), "sim_change_net": str(sim_net),
-        "own_net_steps": args.own_net_steps, "terrain_cell_m": args.terrain_cell_m, "sets": {},
+        "own_net_steps": args.own_net_steps, "terrain_cell_m": args.terrain_cell_m,
+        "paste_max_range_m": args.paste_max_range_m, "sets": {},
     }  # fmt: skip
     for name in args.sets:
         t0 = time.perf_counter()
-        terrain = args.terrain_cell_m
+        terrain, reach = args.terrain_cell_m, args.paste_max_range_m
         trials = [
-            run_trial(name, t, args.work, sim, untrained, nets, args.own_net_steps, terrain)
+            run_trial(name, t, args.work, sim, untrained, nets, args.own_net_steps, terrain, reach)
             for t in args.trials
         ]
         print(f"{name}: {len(args.trials)} trials, {time.perf_counter() - t0:.0f} s; changed cells per image "
