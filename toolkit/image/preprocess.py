@@ -72,7 +72,7 @@ class PreprocessConfig:
         if self.terrain_cell_m and self.height_offset_m:
             raise ConfigError(
                 f"height_offset_m {self.height_offset_m:g} with terrain_cell_m "
-                f"{self.terrain_cell_m:g}: heights above the terrain need no offset; give one"
+                f"{self.terrain_cell_m:g}: heights above the terrain need no offset; give only one of them"
             )
         if self.terrain_cell_m and not self.gravity_align:
             raise ConfigError("terrain_cell_m needs gravity_align: the terrain is levelled")
