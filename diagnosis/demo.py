@@ -37,7 +37,7 @@ from diagnosis.localizer.train_classifier import train_classifier
 from diagnosis.score.experiments import PairResult, diagnose_pair, pair_name, preset_scores
 from diagnosis.score.peers import pair_peers
 from retrieval.train import DescriptorTrainConfig, descriptor_config, train_descriptor
-from toolkit.core.config import replace, to_dict
+from toolkit.core.config import key_dict, replace, to_dict
 from toolkit.core.errors import ConfigError
 from toolkit.core.io import write_json
 from toolkit.core.runfolder import fingerprint, open_run, watch_begun
@@ -146,10 +146,7 @@ def run_demo(
 def demo_key(config: DemoConfig) -> dict[str, Any]:
     """What a demo folder is keyed by: the configuration but the device (``terrain_cell_m``
     only when set, so demo folders made before the field still resume)."""
-    key = {k: v for k, v in to_dict(config).items() if k != "device"}
-    if not config.terrain_cell_m:
-        del key["terrain_cell_m"]
-    return key
+    return {k: v for k, v in key_dict(config, ("terrain_cell_m",)).items() if k != "device"}
 
 
 def _run_demo(out: Path, config: DemoConfig, progress: bool) -> DemoResult:

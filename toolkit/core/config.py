@@ -283,6 +283,18 @@ def to_dict(obj: Any, recurse: bool = True) -> dict[str, Any]:
     return out
 
 
+def key_dict(obj: Any, late: Iterable[str]) -> dict[str, Any]:
+    """:func:`to_dict` as run-folder keys hold it: the fields named in ``late`` (added after
+    such keys were first written) left out while they hold their defaults, so those keys stay
+    as they were and the folders still resume."""
+    late = set(late)
+    out = to_dict(obj)
+    for f in dataclasses.fields(obj):
+        if f.name in late and getattr(obj, f.name) == f.default:
+            del out[f.name]
+    return out
+
+
 def _flag(prefix: str, name: str) -> str:
     return "--" + (prefix + name).replace("_", "-")
 

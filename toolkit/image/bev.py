@@ -100,10 +100,7 @@ class BEVConfig:
 def bev_record(config: BEVConfig) -> dict[str, object]:
     """The config as the keys of stacks and caches hold it: ``terrain_cell_m`` only when set,
     so stacks and truths made before the field existed keep their keys."""
-    record = cfg.to_dict(config)
-    if not record["terrain_cell_m"]:
-        del record["terrain_cell_m"]
-    return record
+    return cfg.key_dict(config, ("terrain_cell_m",))
 
 
 #: The papers' settings plus the CPU default (same 76.8 m window as ``wide``, half the pixels).

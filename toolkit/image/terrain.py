@@ -51,22 +51,22 @@ class Terrain:
     def below(self, xy: np.ndarray) -> np.ndarray:
         """float32 ``[N]``: the ground height under each point ``[N, >=2]`` (points outside
         the window take the nearest edge cell)."""
-        ij = self._cells(np.asarray(xy)[:, :2])
+        ij = _cells(np.asarray(xy), self.heights.shape[0], self.cell_m)
         return self.heights[ij[:, 0], ij[:, 1]].astype(np.float32)
 
-    def _cells(self, xy: np.ndarray) -> np.ndarray:
-        n = self.heights.shape[0]
-        ij = np.floor(xy.astype(np.float64) / self.cell_m + n / 2).astype(np.int64)
-        return np.clip(ij, 0, n - 1)
+
+def _cells(xy: np.ndarray, n: int, cell_m: float) -> np.ndarray:
+    """int64 ``[N, 2]``: each point's cell of an ``n x n`` grid centred on the sensor, clipped."""
+    ij = np.floor(xy[:, :2].astype(np.float64) / cell_m + n / 2).astype(np.int64)
+    return np.clip(ij, 0, n - 1)
 
 
 def estimate_terrain(levelled: np.ndarray, extent_m: float, cell_m: float) -> Terrain | None:
     """The terrain of levelled points ``[N, >=3]`` over a window of ``extent_m`` (plus a cell
     each side), or None when no cell holds :data:`MIN_POINTS` points."""
     n = int(np.ceil(extent_m / cell_m)) + 2
-    probe = Terrain(np.zeros((n, n)), cell_m)
     pts = np.asarray(levelled)
-    ij = probe._cells(pts[:, :2])
+    ij = _cells(pts, n, cell_m)
     heights = np.full(n * n, np.nan)
     cells, values = cell_percentiles(ij[:, 0] * n + ij[:, 1], pts[:, 2], PERCENTILE, MIN_POINTS)
     heights[cells] = values
@@ -121,14 +121,16 @@ def above_terrain(levelled: np.ndarray, terrain: Terrain | None) -> np.ndarray:
     return out
 
 
-def band_frame(
-    levelled: np.ndarray, bev: BEVConfig, terrain_from: np.ndarray | None = None
-) -> np.ndarray:
-    """Levelled points in the frame the band of ``bev`` is tested in: unchanged for a
-    sensor-relative band, above the terrain of ``terrain_from`` (default: the points
-    themselves) when ``bev.terrain_cell_m`` is set (e.g. a scan's removed objects above the
-    terrain of the scan they were cut from)."""
+def band_terrain(levelled: np.ndarray, bev: BEVConfig) -> Terrain | None:
+    """The terrain the band of ``bev`` follows for these levelled points (None: the band is
+    sensor-relative, or no cell holds enough points)."""
     if not bev.terrain_cell_m:
-        return levelled
-    source = levelled if terrain_from is None else terrain_from
-    return above_terrain(levelled, estimate_terrain(source, bev.extent_m, bev.terrain_cell_m))
+        return None
+    return estimate_terrain(levelled, bev.extent_m, bev.terrain_cell_m)
+
+
+def band_frame(levelled: np.ndarray, bev: BEVConfig) -> np.ndarray:
+    """Levelled points in the frame the band of ``bev`` is tested in: unchanged for a
+    sensor-relative band, above their own terrain when ``bev.terrain_cell_m`` is set (other
+    points above the same terrain: :func:`band_terrain` once, then :func:`above_terrain`)."""
+    return above_terrain(levelled, band_terrain(levelled, bev))

@@ -25,7 +25,7 @@ from toolkit.core.geometry import invert, transform_points
 from toolkit.datasets.scan import Scan, Session
 from toolkit.image.bev import BEVConfig
 from toolkit.image.stacks import level_points
-from toolkit.image.terrain import band_frame
+from toolkit.image.terrain import above_terrain, band_frame, band_terrain
 from toolkit.truth.cells import CellTruth, changed_cells, height_grid, seen_cells, truth_grid
 from toolkit.truth.registration import Registration, RegistrationConfig, register
 
@@ -163,7 +163,8 @@ def truth_from_scan(
 
     live_points = band_frame(level_points(live.points, prior), bev)
     map_level = _into_live(world, pose, prior)
-    map_points = band_frame(map_level, bev)
+    map_terrain = band_terrain(map_level, bev)  # one terrain for the local map and its scans
+    map_points = above_terrain(map_level, map_terrain)
     live_h, live_occ = height_grid(live_points, grid)
     map_h, map_occ = height_grid(map_points, grid)
     live_seen = map_seen = np.ones_like(live_occ)
@@ -172,7 +173,7 @@ def truth_from_scan(
         map_seen = map_occ.copy()
         for i, chunk in zip(near, chunks):
             origin = _into_live(map_session.poses[int(i)][None, :3, 3], pose, prior)[0, :2]
-            scan = band_frame(_into_live(chunk, pose, prior), bev, terrain_from=map_level)
+            scan = above_terrain(_into_live(chunk, pose, prior), map_terrain)
             map_seen |= seen_cells(scan, origin.astype(np.float64), grid, config.azimuth_bin_deg)
     th, tol = config.th_percent, config.tolerance_cells
     changed = changed_cells(live_h, map_h, live_occ, map_occ, th, tol, live_seen, map_seen)

@@ -24,7 +24,7 @@ from toolkit.datasets import open_session
 from toolkit.datasets.scan import Scan, Session
 from toolkit.image.bev import BEVConfig
 from toolkit.image.stacks import level_points
-from toolkit.image.terrain import band_frame
+from toolkit.image.terrain import above_terrain, band_frame, band_terrain
 from toolkit.truth.cells import CellTruth, cells_of, height_grid, in_band, seen_cells, truth_grid
 from toolkit.truth.groundtruth import GroundTruthConfig
 from toolkit.truth.paste import PASTE_FILE, PASTE_FORMAT, TRUTH_DIR
@@ -105,12 +105,13 @@ def truth_pasted(
     config = config or GroundTruthConfig()
     grid = truth_grid(bev, config.cell_m)
     live_lvl = level_points(live.points, live.pose)
-    live_pts = band_frame(live_lvl, bev)
+    terrain = band_terrain(live_lvl, bev)  # the removed objects stand on the live scan's ground
+    live_pts = above_terrain(live_lvl, terrain)
     map_raw, origins = _map_points(live, maps, config.k_nearest)
     map_pts = band_frame(level_points(map_raw, live.pose), bev)
     gone = removed_points(root, live)
     gone_pts = (
-        band_frame(level_points(gone, live.pose), bev, terrain_from=live_lvl)
+        above_terrain(level_points(gone, live.pose), terrain)
         if len(gone)
         else np.zeros((0, 4), np.float32)
     )
@@ -136,11 +137,12 @@ def unobserved_changes(
     """Changed cells of the pasted objects that ``truth`` leaves out (observed by neither)."""
     grid = truth_grid(bev, config.cell_m)
     live_lvl = level_points(live.points, live.pose)
-    live_pts = band_frame(live_lvl, bev)
+    terrain = band_terrain(live_lvl, bev)
+    live_pts = above_terrain(live_lvl, terrain)
     every = cells_of(live_pts, point_changed(root, live) & in_band(live_pts, grid), grid)
     gone = removed_points(root, live)
     if len(gone):
-        gone_pts = band_frame(level_points(gone, live.pose), bev, terrain_from=live_lvl)
+        gone_pts = above_terrain(level_points(gone, live.pose), terrain)
         every |= cells_of(gone_pts, in_band(gone_pts, grid), grid)
     return int((every & ~truth.changed).sum())
 

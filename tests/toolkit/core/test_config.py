@@ -152,3 +152,18 @@ class TestFormerNames:
         add_arguments(parser, Renamed)
         with pytest.raises(ConfigError, match=r"--query-fraction / --budget must be a number"):
             from_args(Renamed, parser.parse_args(["--budget", "2"]))
+
+
+def test_key_dict_leaves_out_late_fields_at_their_defaults() -> None:
+    from dataclasses import dataclass
+
+    from toolkit.core.config import key_dict
+
+    @dataclass(frozen=True)
+    class Late:
+        a: int = 1
+        added: float = 0.0
+
+    assert key_dict(Late(), ["added"]) == {"a": 1}
+    assert key_dict(Late(added=2.0), ["added"]) == {"a": 1, "added": 2.0}
+    assert key_dict(Late(a=3), []) == {"a": 3, "added": 0.0}
