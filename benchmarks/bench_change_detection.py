@@ -30,7 +30,7 @@ from diagnosis.change.wfm import WFMConfig, wfm_windows
 from diagnosis.demo import DemoConfig, descriptor_train_config, keyed, multimap_record
 from diagnosis.evidence.baselines import baseline_maps
 from diagnosis.evidence.engine import QueryResults
-from diagnosis.evidence.learn_change import ChangeNetConfig, train_change_net
+from diagnosis.evidence.learn_change import CHANGE_NET_PRESETS, ChangeNetConfig, train_change_net
 from diagnosis.evidence.registry import EvidenceConfig, EvidenceInputs, ask, gather_evidence
 from diagnosis.evidence.twin import stack_twins, twin_difference
 from diagnosis.localizer.classifier import ClassifierConfig, ClassifierLocalizer, build_model
@@ -292,6 +292,10 @@ LEARNED: dict[str, dict[str, Any]] = {
     "learned-no-push": {"push": False},
     "learned-no-nuisance": {"nuisance": False},
     "learned-head": {"backbone": "head"},
+    # one network reads the live image with its map views and their free space (issue 19)
+    "learned-joint": CHANGE_NET_PRESETS["joint"],
+    "learned-joint-1view": {**CHANGE_NET_PRESETS["joint"], "views": 1},
+    "learned-joint-blind": {**CHANGE_NET_PRESETS["joint"], "visibility": False},
 }
 
 #: learned evidence without the seen-through evidence (its default since issues 18/19): variant -> (the
@@ -299,6 +303,7 @@ LEARNED: dict[str, dict[str, Any]] = {
 LEARNED_FUSED: dict[str, tuple[str, dict[str, Any]]] = {
     "learned-alone": ("learned", {"seen_through": 0.0}),
     "learned-added": ("learned", {"seen_added": ADDED_WEIGHT}),  # + the added side
+    "learned-joint-alone": ("learned-joint", {"seen_through": 0.0}),
 }
 
 

@@ -31,13 +31,13 @@ from diagnosis.change.compare import comparison_table
 from diagnosis.demo_results import DemoMetrics, PairStudy, PairSweeps, Record
 from diagnosis.demo_settings import DemoConfig, demo_config
 from diagnosis.demo_steps import demo_world, multimap_record
-from diagnosis.evidence.learn_change import ChangeNetConfig, train_change_net
+from diagnosis.evidence.learn_change import CHANGE_NET_PRESETS, ChangeNetConfig, train_change_net
 from diagnosis.localizer.classifier import ClassifierConfig
 from diagnosis.localizer.train_classifier import train_classifier
 from diagnosis.score.experiments import PairResult, diagnose_pair, pair_name, preset_scores
 from diagnosis.score.peers import pair_peers
 from retrieval.train import DescriptorTrainConfig, descriptor_config, train_descriptor
-from toolkit.core.config import key_dict, replace, to_dict
+from toolkit.core.config import from_dict, key_dict, replace, to_dict
 from toolkit.core.errors import ConfigError
 from toolkit.core.io import write_json
 from toolkit.core.runfolder import fingerprint, open_run, watch_begun
@@ -145,8 +145,10 @@ def run_demo(
 
 def demo_key(config: DemoConfig) -> dict[str, Any]:
     """What a demo folder is keyed by: the configuration but the device (``terrain_cell_m``
-    only when set, so demo folders made before the field still resume)."""
-    return {k: v for k, v in key_dict(config, ("terrain_cell_m",)).items() if k != "device"}
+    and ``change_net`` only when set, so demo folders made before the fields still resume; the
+    change network's own run folder is keyed by its settings)."""
+    late = ("terrain_cell_m", "change_net")
+    return {k: v for k, v in key_dict(config, late).items() if k != "device"}
 
 
 def _run_demo(out: Path, config: DemoConfig, progress: bool) -> DemoResult:
@@ -324,7 +326,10 @@ def _diagnose_pairs(
     net = None  # the learned evidence's change network, trained on the map season alone
     map_stack = stacks.stacks[stacks.map_session]
     if config.change_net_steps and len(set(map_stack.traversals.tolist())) > 1:
-        net_cfg = ChangeNetConfig(steps=config.change_net_steps, seed=config.seed)
+        preset = CHANGE_NET_PRESETS[config.change_net]
+        net_cfg = from_dict(
+            ChangeNetConfig, {**preset, "steps": config.change_net_steps, "seed": config.seed}
+        )
         net = stages.run(
             "change net",
             partial(train_change_net, map_stack, net_cfg,

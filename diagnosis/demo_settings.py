@@ -84,10 +84,22 @@ class DemoConfig:
         50, "learned evidence: change network steps on the map season (0, or a map season "
         "driven once: no learned rows)", ">= 0",
     )  # fmt: skip
+    change_net: str = param(
+        # seed 0, 50 steps, cell mAP WI->SP / SP->SU / SU->AU: features 0.661 / 0.664 / 0.592,
+        # joint 0.683 / 0.686 / 0.609 (with the seen-through evidence both)
+        "joint", "learned evidence: the change network's preset "
+        "(diagnosis.evidence.learn_change.CHANGE_NET_PRESETS; its steps are change_net_steps)",
+    )  # fmt: skip
     fusion: FusionConfig = field(default_factory=FusionConfig)
 
     def __post_init__(self) -> None:
         check_fields(self)
+        from diagnosis.evidence.learn_change import CHANGE_NET_PRESETS
+
+        if self.change_net not in CHANGE_NET_PRESETS:
+            raise ConfigError(
+                f"change_net {self.change_net!r} is not one of {sorted(CHANGE_NET_PRESETS)}"
+            )
         from toolkit.sim.config import SIM_PRESETS
 
         if self.size not in SIM_PRESETS:

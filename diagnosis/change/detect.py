@@ -29,6 +29,7 @@ from diagnosis.change.dufomap import DufomapConfig
 from diagnosis.change.fusion import query_values
 from diagnosis.change.wfm import ChangeMaps, WFMConfig, check_image_size, detect_wfm
 from diagnosis.evidence.engine import localize
+from diagnosis.evidence.registry import reads_twin_free
 from diagnosis.evidence.twin import stack_twins
 from diagnosis.localizer.protocol import Localizer
 from toolkit.core.config import check_fields, param, to_dict
@@ -295,7 +296,7 @@ def _twin_images(
     free: bool = False,
 ) -> tuple[torch.Tensor | None, float, torch.Tensor | None]:
     """The ``count`` map twins ``[B, K, C, H, W]`` of live images at ``poses``, the images'
-    pixel size [m] and, when ``free`` (a ``seen_added`` weight), the twins' own free space."""
+    pixel size [m] and, when ``free`` (:func:`~diagnosis.evidence.registry.reads_twin_free`), the twins' own free space."""
     if map_stack is None or map_stack.bev is None:
         return None, 1.0, None
     twins = stack_twins(images, poses, map_stack, count, free=free)
@@ -326,7 +327,7 @@ def _detect(
             sel = mine[s : s + step]
             twins, res, free = _twin_images(
                 images_all[sel], stack.poses[ids[sel]], map_stack, config.wfm.evidence.twins,
-                config.wfm.evidence.seen_added > 0,
+                reads_twin_free(config.wfm.evidence),
             )  # fmt: skip
             wfm = detect_wfm(
                 localizer, images_all[sel], targets[sel], config.wfm, ids[sel],
@@ -346,7 +347,7 @@ def _detect(
             return Detection(**{k: np.zeros(0) for k in Detection.ARRAYS}, mode="keep", meta={})
         twins, res, free = _twin_images(
             images_all, stack.poses[ids], map_stack, config.dsl.evidence.twins,
-            config.dsl.evidence.seen_added > 0,
+            reads_twin_free(config.dsl.evidence),
         )  # fmt: skip
         result = run_dsl(
             localizer, images_all, targets, config.dsl, twins=twins, resolution_m=res,

@@ -231,7 +231,12 @@ def evidence_diagnosis(
     ``flag_threshold`` times the largest pair's. ``consistent`` is True where a query's
     evidence against the map is at most the median over maps."""
     from diagnosis.change.fusion import FusionConfig
-    from diagnosis.evidence.registry import EvidenceConfig, EvidenceInputs, gather_evidence
+    from diagnosis.evidence.registry import (
+        EvidenceConfig,
+        EvidenceInputs,
+        gather_evidence,
+        reads_twin_free,
+    )  # fmt: skip
     from diagnosis.evidence.twin import stack_twins
 
     config = config or MultiMapConfig()
@@ -246,7 +251,7 @@ def evidence_diagnosis(
     scores = []
     for name in names:
         cfg = EvidenceConfig(kind="learned", model=str(models[name]), twins=twins)
-        view = stack_twins(images, poses, stacks.stacks[name], twins, free=cfg.seen_added > 0)
+        view = stack_twins(images, poses, stacks.stacks[name], twins, free=reads_twin_free(cfg))
         x = EvidenceInputs(None, images, torch.as_tensor(targets), whole, "keep", view.views,  # type: ignore[arg-type]
                            stacks.stacks[name].bev.resolution_m, twin_free=view.free)  # type: ignore[union-attr]  # fmt: skip
         scores.append(gather_evidence(x, cfg, FusionConfig()).values[:, 0].numpy())

@@ -38,7 +38,7 @@ from diagnosis.change.multimap import (
     flag_relative,
     held_out_queries,
 )
-from diagnosis.evidence.registry import EvidenceConfig
+from diagnosis.evidence.registry import EvidenceConfig, reads_twin_free
 from diagnosis.localizer.protocol import Localizer
 from toolkit.core.config import check_fields, param
 from toolkit.core.errors import ConfigError
@@ -184,7 +184,7 @@ def ground_evidence(
     maps, occupied = [], []
     for at in range(0, len(images), config.chunk):
         live, pose = images[at : at + config.chunk], np.asarray(poses)[at : at + config.chunk]
-        free = evidence is not None and evidence.seen_added > 0
+        free = evidence is not None and reads_twin_free(evidence)
         view = stack_twins(live, pose, map_stack, config.twins, free=free)
         if evidence is None:
             diff = [twin_difference(live, view.views[:, k]) for k in range(config.twins)]

@@ -1,6 +1,6 @@
-"""``mapdiag train-change STACKS --out RUN [--map-session S]``: train the change network of the
-``learned`` evidence on one map season alone (issue 19); ``detect --wfm-evidence-kind learned
---wfm-evidence-model RUN/change.safetensors`` then uses it."""
+"""``mapdiag train-change STACKS --out RUN [--map-session S] [--preset joint]``: train the change
+network of the ``learned`` evidence on one map season alone (issue 19); ``detect
+--wfm-evidence-kind learned --wfm-evidence-model RUN/change.safetensors`` then uses it."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from diagnosis.evidence.learn_change import ChangeNetConfig
+    from diagnosis.evidence.learn_change import CHANGE_NET_PRESETS, ChangeNetConfig
     from toolkit.core.config import add_arguments as add_config
 
     parser.add_argument("stacks", type=Path, help="output folder of `mapdiag preprocess`")
@@ -24,17 +24,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--overwrite", action="store_true", help="replace a run of other settings in --out"
     )
+    parser.add_argument(
+        "--preset", choices=sorted(CHANGE_NET_PRESETS), default="features",
+        help="settings the flags below start from: features (the contrastive per-cell features) "
+        "or joint (one network reads a live image with its map views and their free space)",
+    )  # fmt: skip
     add_config(parser, ChangeNetConfig)
 
 
 def run(args: argparse.Namespace) -> int:
-    from diagnosis.evidence.learn_change import ChangeNetConfig, train_change_net
+    from diagnosis.evidence.learn_change import (
+        CHANGE_NET_PRESETS,
+        ChangeNetConfig,
+        train_change_net,
+    )  # fmt: skip
     from diagnosis.localizer.maps import load_localizer
-    from toolkit.core.config import from_args
+    from toolkit.core.config import from_args, from_dict
     from toolkit.core.errors import ConfigError
     from toolkit.image.preprocess import open_stacks
 
-    config = from_args(ChangeNetConfig, args)
+    base = from_dict(ChangeNetConfig, CHANGE_NET_PRESETS[args.preset])
+    config = from_args(ChangeNetConfig, args, base=base)
     stacks = open_stacks(args.stacks)
     session = args.map_session or stacks.map_session
     if session not in stacks.stacks:

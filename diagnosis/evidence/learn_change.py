@@ -20,6 +20,15 @@ own :func:`~diagnosis.evidence.registry.feature_distance`):
 (the pull, the push; the pasted objects' shadows count as neither). The network is its own
 small CNN (``backbone="own"``, stride 2: 1.2 m cells at the cpu preset) or a head on the
 localizer's feature maps at ``level`` (``backbone="head"``, the localizer frozen).
+
+``compare="joint"`` learns the comparison itself instead of features to compare. One network
+reads the anchor together with its partners (the nearest image of each of ``views`` other
+traversals, summarised as their mean and maximum, so a live image reads its twins the same
+way) and, with ``visibility``, what the anchor's sensor and the partners' own sensors saw free
+(:mod:`diagnosis.evidence.visibility`); it scores each cell, trained with binary cross-entropy
+on the same pasted changes (changed and unchanged occupied cells weighted equally). A feature
+distance cannot tell an object the map never saw (occluded, out of range) from one that was
+not there; the free space can, and a joint network can weigh it against the images.
 """
 
 from __future__ import annotations
@@ -40,7 +49,7 @@ from diagnosis.evidence.nuisance import NuisanceConfig, seasonal_nuisance
 from diagnosis.evidence.registry import feature_distance
 from diagnosis.evidence.twin import twin_candidates, warp_to_live
 from diagnosis.localizer.protocol import FeatureLocalizer
-from toolkit.core.config import check_fields, param, to_dict
+from toolkit.core.config import check_fields, key_dict, param, to_dict
 from toolkit.core.errors import ConfigError
 from toolkit.core.runfolder import Overwrite, open_run
 from toolkit.image.stacks import ImageStack
@@ -50,6 +59,10 @@ from toolkit.learn.runtime import set_seed
 log = logging.getLogger(__name__)
 
 CHANGE_NET_KIND = "change-net"
+
+#: fields added after change networks were first trained: left out of the run key at their
+#: defaults, so networks trained before them still resume (toolkit.core.config.key_dict)
+LATE_FIELDS = ("compare", "visibility", "views")
 WEIGHTS = "change.safetensors"
 
 
@@ -59,6 +72,17 @@ class ChangeNetConfig:
         "own", "own (a small CNN on the BEV image) or head (on the localizer's feature maps)"
     )
     level: int = param(0, "head: the localizer's feature map it reads", ">= 0")
+    compare: Literal["features", "joint"] = param(
+        "features",
+        "features (each image's, compared by distance: the contrastive objective) "
+        "or joint (one network reads a live image and a twin together and scores each cell)",
+    )
+    visibility: bool = param(
+        True, "joint: also reads what the live sensor and the map views' own sensors saw free"
+    )
+    views: int = param(
+        1, "map views a pair holds (joint: read at once; features: 1, the nearest)", ">= 1"
+    )
     channels: int = param(16, "hidden channels (own: doubled after the first layer)", ">= 1")
     dim: int = param(16, "feature channels compared per cell", ">= 1")
     pairs: Literal["cross", "self"] = param(
@@ -81,6 +105,20 @@ class ChangeNetConfig:
 
     def __post_init__(self) -> None:
         check_fields(self)
+        if self.compare == "joint" and self.backbone != "own":
+            raise ConfigError("a joint change network reads the BEV images: backbone own")
+        if self.compare == "features" and self.views != 1:
+            raise ConfigError("a features change network compares one map view a pair: views 1")
+
+
+#: named settings (``mapdiag train-change --preset``): the contrastive features network, and the
+#: joint network (4 views, up to 6 objects pasted in and 6 cut out, 1200 steps: seed 0 WI->SP,
+#: cell mAP 0.705 / 0.732 / 0.746 at 2 / 4 / 6 objects each and 600 / 600 / 1200 steps, 0.732 at
+#: 8 objects, 0.736 at 2400 steps; the features network 0.665)
+CHANGE_NET_PRESETS: dict[str, dict[str, Any]] = {
+    "features": {},
+    "joint": {"compare": "joint", "views": 4, "steps": 1200, "paste": {"added": 6, "removed": 6}},
+}
 
 
 def _block(a: int, b: int, **conv: Any) -> list[nn.Module]:
@@ -96,10 +134,12 @@ class ChangeNet(nn.Module):
         self.config = config
         self.in_channels = in_channels
         c, d = config.channels, config.dim
+        joint = config.compare == "joint"  # reads the live image and a twin stacked
+        reads = in_channels * (3 if joint else 1) + (2 if joint and config.visibility else 0)
         if config.backbone == "own":  # stride 2 first: 1.2 m cells at the cpu preset
-            layers = [*_block(in_channels, c, stride=2), *_block(c, 2 * c),
+            layers = [*_block(reads, c, stride=2), *_block(c, 2 * c),
                       *_block(2 * c, 2 * c, padding=2, dilation=2)]  # fmt: skip
-            self.body = nn.Sequential(*layers, nn.Conv2d(2 * c, d, 1))
+            self.body = nn.Sequential(*layers, nn.Conv2d(2 * c, 1 if joint else d, 1))
         else:
             self.body = nn.Sequential(
                 nn.Conv2d(in_channels, c, 1), nn.GroupNorm(4, c), nn.ReLU(inplace=True),
@@ -124,41 +164,101 @@ class ChangeNet(nn.Module):
     def forward(self, images: torch.Tensor, localizer: Any = None) -> torch.Tensor:
         return self.body(self.inputs(images, localizer).float())
 
+    def joint_logits(self, inputs: torch.Tensor) -> torch.Tensor:
+        """``compare="joint"``: change logits ``[B, h, w]`` of :func:`joint_inputs`."""
+        return self.body(inputs)[:, 0]
+
+
+def joint_inputs(
+    live: torch.Tensor, views: torch.Tensor, free: tuple[torch.Tensor, torch.Tensor] | None,
+    valid: torch.Tensor | None = None,
+) -> torch.Tensor:  # fmt: skip
+    """What a joint change network reads, ``[B, 3C (+ 2), H, W]``: the live images ``[B, C, H,
+    W]``, the mean and the maximum of their map views ``[B, K, C, H, W]`` (in the live frames;
+    ``valid`` bool ``[B, K]``: the views there are, default all), and with ``free`` what the
+    live sensor saw free (bool ``[B, H, W]``) and the share of the views' own sensors that did
+    (bool ``[B, K, H, W]``). Summaries, so any number of views reads the same way."""
+    w = torch.ones(views.shape[:2]) if valid is None else valid.float()
+    n = w.sum(1).clamp_min(1)[:, None, None, None]
+    wv = w[:, :, None, None, None]
+    views = views.float()
+    parts = [live.float(), (views * wv).sum(1) / n, (views * wv).amax(1)]  # images are >= 0
+    if free is not None:
+        live_free, views_free = free
+        share = (views_free.float() * w[:, :, None, None]).sum(1, keepdim=True) / n
+        parts += [live_free[:, None].float(), share]
+    return torch.cat(parts, dim=1)
+
 
 def training_pairs(stack: ImageStack, config: ChangeNetConfig) -> tuple[np.ndarray, np.ndarray]:
-    """``(anchors, partners)`` int64 ``[N]``: map images the localizer is built from
-    (:func:`~diagnosis.evidence.twin.twin_candidates`), each with the nearest image of another
-    traversal within ``max_pair_m`` (``pairs="self"``: itself)."""
+    """``(anchors [N], partners [N, V])`` int64: map images the localizer is built from
+    (:func:`~diagnosis.evidence.twin.twin_candidates`) with their :func:`traversal_partners`
+    (``V = config.views``; ``pairs="self"``: each image itself)."""
     cand = twin_candidates(stack.traversals, stack.places)
     if config.pairs == "self":
-        return cand, cand.copy()
-    xy, trav = stack.xy[cand], stack.traversals[cand]
-    anchors, partners = [], []
-    for i, p in enumerate(cand):
-        d = np.linalg.norm(xy - xy[i], axis=1)
-        d[trav == trav[i]] = np.inf
-        j = int(np.argmin(d))
-        if d[j] <= config.max_pair_m:
-            anchors.append(p)
-            partners.append(cand[j])
-    if not anchors:
+        return cand, cand[:, None].copy()
+    rows = traversal_partners(
+        stack.xy[cand], stack.traversals[cand], config.views, config.max_pair_m
+    )
+    keep = rows[:, 0] >= 0
+    if not keep.any():
         raise ConfigError(
             f"{stack.path}: no two traversals pass within {config.max_pair_m} m of each other: "
             "the change objective needs a map season driven more than once"
         )
-    return np.asarray(anchors, np.int64), np.asarray(partners, np.int64)
+    return cand[keep], np.where(rows[keep] >= 0, cand[rows[keep]], -1)
+
+
+def traversal_partners(
+    xy: np.ndarray, traversals: np.ndarray, views: int, max_m: float
+) -> np.ndarray:
+    """int64 ``[N, views]``: for each of ``N`` images (positions ``xy [N, 2]``), the nearest
+    image of each of its ``views`` nearest *other* traversals within ``max_m``, nearest first
+    (row indices; -1 where fewer traversals pass by)."""
+    out = np.full((len(xy), views), -1, dtype=np.int64)
+    for i in range(len(xy)):
+        d = np.linalg.norm(xy - xy[i], axis=1)
+        d[traversals == traversals[i]] = np.inf
+        seen: set[int] = set()
+        for j in np.argsort(d, kind="stable").tolist():
+            if d[j] > max_m or len(seen) == views:
+                break
+            if int(traversals[j]) not in seen:
+                out[i, len(seen)] = j
+                seen.add(int(traversals[j]))
+    return out
+
+
+@dataclass
+class Batch:
+    """One training step's pairs: anchors ``a`` ``[n, C, H, W]`` (objects pasted in and cut
+    out), their partners ``b`` ``[n, V, C, H, W]`` in the anchors' frames (zeros where
+    ``valid`` ``[n, V]`` is False), changed and ignored (shadow) pixels bool ``[n, H, W]``."""
+
+    a: torch.Tensor
+    b: torch.Tensor
+    valid: torch.Tensor
+    changed: torch.Tensor
+    ignore: torch.Tensor
 
 
 def _batch(
     stack: ImageStack, anchors: np.ndarray, partners: np.ndarray, crops: list[np.ndarray],
     config: ChangeNetConfig, rng: np.random.Generator,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:  # fmt: skip
-    """A, B ``[n, C, H, W]``, changed and ignored pixels bool ``[n, H, W]``."""
+) -> Batch:  # fmt: skip
+    """The :class:`Batch` of ``anchors [n]`` and ``partners [n, V]``."""
+    res = stack.bev.resolution_m if stack.bev else 1.0
     a = stack.float_images(anchors)
-    b = warp_to_live(
-        torch.from_numpy(stack.float_images(partners)), stack.poses[partners],
-        stack.poses[anchors], stack.bev.resolution_m if stack.bev else 1.0,
-    ).numpy()  # fmt: skip
+    valid = partners >= 0
+    b = np.zeros((*partners.shape, *a.shape[1:]), dtype=a.dtype)
+    for v in range(partners.shape[1]):
+        ok = valid[:, v]
+        if ok.any():
+            p = partners[ok, v]
+            b[ok, v] = warp_to_live(
+                torch.from_numpy(stack.float_images(p)), stack.poses[p], stack.poses[anchors[ok]],
+                res,
+            ).numpy()  # fmt: skip
     changed = np.zeros((len(a), *a.shape[2:]), dtype=bool)
     ignore = np.zeros_like(changed)
     for k in range(len(a)):
@@ -168,10 +268,60 @@ def _batch(
         if config.nuisance:
             if rng.random() < 0.5:
                 a[k] = seasonal_nuisance(a[k], config.season, rng)
-            if rng.random() < 0.5:
-                b[k] = seasonal_nuisance(b[k], config.season, rng)
+            for v in np.flatnonzero(valid[k]).tolist():
+                if rng.random() < 0.5:
+                    b[k, v] = seasonal_nuisance(b[k, v], config.season, rng)
     t = torch.from_numpy
-    return t(a), t(b), t(changed), t(ignore)
+    return Batch(t(a), t(b), t(valid), t(changed), t(ignore))
+
+
+def _batch_free(
+    stack: ImageStack, batch: Batch, anchors: np.ndarray, partners: np.ndarray
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """What the sensors of a batch saw free, as the evidence reads them: the anchors' own
+    (pasted) images ``[n, H, W]`` and the partners' own sensors, warped into the anchors'
+    frames ``[n, V, H, W]``."""
+    from diagnosis.evidence.visibility import seen_free, twin_seen_free
+
+    res = stack.bev.resolution_m if stack.bev else 1.0
+    views = torch.zeros(batch.valid.shape + batch.a.shape[2:], dtype=torch.bool)
+    for v in range(partners.shape[1]):
+        ok = partners[:, v] >= 0
+        if ok.any():
+            p = partners[ok, v]
+            raw = torch.from_numpy(stack.float_images(p))
+            views[torch.from_numpy(ok), v] = twin_seen_free(
+                raw, stack.poses[p], stack.poses[anchors[ok]], res
+            )
+    return seen_free(batch.a, res), views
+
+
+def _cells(
+    cells: int, occupied: torch.Tensor, changed: torch.Tensor, ignore: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pixel masks ``[n, H, W]`` pooled to ``cells`` feature cells a side (a cell is changed if
+    any pixel is): ``(changed, unchanged occupied)`` cells, shadows in neither."""
+    s = occupied.shape[-1] // cells
+
+    def pool(m: torch.Tensor) -> torch.Tensor:
+        return F.max_pool2d(m[:, None].float(), s)[:, 0] > 0
+
+    ch, ig, occ = pool(changed), pool(ignore), pool(occupied)
+    return ch, occ & ~ch & ~ig
+
+
+def joint_loss(
+    logits: torch.Tensor, occupied: torch.Tensor, changed: torch.Tensor, ignore: torch.Tensor
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """``compare="joint"``: binary cross-entropy of cell logits ``[n, h, w]``, the changed and
+    the unchanged occupied cells weighted equally (changes are rare)."""
+    ch, keep = _cells(logits.shape[-1], occupied, changed, ignore)
+    bce = F.binary_cross_entropy_with_logits(logits, ch.float(), reduction="none")
+    pull = bce[keep].mean() if keep.any() else logits.sum() * 0
+    push = bce[ch].mean() if ch.any() else logits.sum() * 0
+    stats = {"pull": float(pull.detach()), "push": float(push.detach()),
+             "gap": float((logits[ch].mean() - logits[keep].mean()).detach()) if ch.any() and keep.any() else 0.0}  # fmt: skip
+    return pull + push, stats
 
 
 def change_loss(
@@ -180,13 +330,7 @@ def change_loss(
 ) -> tuple[torch.Tensor, dict[str, float]]:  # fmt: skip
     """The objective (module docstring) for features ``[n, D, h, w]`` and pixel masks
     ``[n, H, W]`` (pooled to the feature cells: a cell is changed if any pixel is)."""
-    s = occupied.shape[-1] // fa.shape[-1]
-
-    def pool(m: torch.Tensor) -> torch.Tensor:
-        return F.max_pool2d(m[:, None].float(), s)[:, 0] > 0
-
-    ch, ig, occ = pool(changed), pool(ignore), pool(occupied)
-    keep = occ & ~ch & ~ig
+    ch, keep = _cells(fa.shape[-1], occupied, changed, ignore)
     d = feature_distance(fa, fb, tolerance)
     pull = d[keep].mean() if keep.any() else d.sum() * 0
     push = F.relu(margin - d[ch]).mean() if ch.any() else d.sum() * 0
@@ -207,7 +351,7 @@ def train_change_net(
     out = Path(out)
     if stack.bev is None:
         raise ConfigError(f"{stack.path}: not a BEV stack; the change objective pastes BEV objects")
-    key: dict[str, Any] = {"config": to_dict(config), "map": stack.content}
+    key: dict[str, Any] = {"config": key_dict(config, LATE_FIELDS), "map": stack.content}
     if config.backbone == "head":
         key["localizer"] = localizer_identity(localizer)
     with open_run(out, CHANGE_NET_KIND, key, overwrite=overwrite, reads=[stack.path]) as run:
@@ -239,21 +383,36 @@ def _train(
             raise ConfigError("a head change network reads a localizer's feature maps: give one")
         channels = int(localizer.feature_maps(probe)[config.level].shape[1])
     net = ChangeNet(config, channels)
+    joint = config.compare == "joint"
     res = stack.bev.resolution_m if stack.bev else 1.0
     with torch.no_grad():
-        cell_m = res * probe.shape[-1] / net(probe, localizer).shape[-1]
+        if joint:
+            none = torch.zeros((1, 1, *probe.shape[2:]), dtype=torch.bool)
+            free = (none[:, 0], none) if config.visibility else None
+            probe_out = net.joint_logits(joint_inputs(probe, probe[:, None], free))
+        else:
+            probe_out = net(probe, localizer)
+        cell_m = res * probe.shape[-1] / probe_out.shape[-1]
     tolerance = int(config.tolerance_m // cell_m + 1e-9)
     opt = torch.optim.Adam(net.parameters(), lr=config.lr)
     net.train()
     start, stats = time.perf_counter(), dict[str, float]()
     for _ in tqdm(range(config.steps), desc="change net", disable=not progress):
         pick = rng.integers(len(anchors), size=config.batch)
-        a, b, changed, ignore = _batch(stack, anchors[pick], partners[pick], crops, config, rng)
-        occupied = (a.amax(1) > 0) | (b.amax(1) > 0)
-        loss, stats = change_loss(
-            net(a, localizer), net(b, localizer), occupied, changed, ignore, config.margin,
-            tolerance,
-        )  # fmt: skip
+        x = _batch(stack, anchors[pick], partners[pick], crops, config, rng)
+        b0 = x.b[:, 0]
+        occupied = (x.a.amax(1) > 0) | (x.b.amax(dim=(1, 2)) > 0)
+        if joint:
+            free = (
+                _batch_free(stack, x, anchors[pick], partners[pick]) if config.visibility else None
+            )
+            inputs = joint_inputs(x.a, x.b, free, x.valid)
+            loss, stats = joint_loss(net.joint_logits(inputs), occupied, x.changed, x.ignore)
+        else:
+            loss, stats = change_loss(
+                net(x.a, localizer), net(b0, localizer), occupied, x.changed, x.ignore,
+                config.margin, tolerance,
+            )  # fmt: skip
         opt.zero_grad()
         loss.backward()
         opt.step()

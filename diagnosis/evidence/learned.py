@@ -16,8 +16,16 @@ from pathlib import Path
 import torch
 
 from diagnosis.change.fusion import FusionConfig
-from diagnosis.evidence.learn_change import ChangeNet, load_change_net
-from diagnosis.evidence.registry import Evidence, EvidenceConfig, EvidenceInputs, twin_distance
+from diagnosis.evidence.learn_change import ChangeNet, joint_inputs, load_change_net
+from diagnosis.evidence.registry import (
+    Evidence,
+    EvidenceConfig,
+    EvidenceInputs,
+    _free,
+    twin_distance,
+    twin_scores,
+    twin_views,
+)
 from toolkit.core.config import replace
 from toolkit.core.errors import ConfigError
 
@@ -51,6 +59,9 @@ def learned_evidence(x: EvidenceInputs, config: EvidenceConfig, fusion: FusionCo
             f"these have {x.images.shape[1]}"
         )
 
+    if net.config.compare == "joint":
+        return twin_scores(x, config, joint_change(net, x, config))
+
     def features(images: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
             return net(images, x.localizer)
@@ -58,3 +69,24 @@ def learned_evidence(x: EvidenceInputs, config: EvidenceConfig, fusion: FusionCo
     # matched within the shift the network was trained to tell apart (measured on seed 0:
     # the twin-features tolerance of 1.2 m on a network trained at 0 m loses 6% cell mAP)
     return twin_distance(x, replace(config, tolerance_m=net.config.tolerance_m), features)
+
+
+def joint_change(net: ChangeNet, x: EvidenceInputs, config: EvidenceConfig) -> torch.Tensor:
+    """A joint network's change probability per cell ``[B, h, w]``: the live images against
+    their ``config.twins`` map views read at once (``views`` > 1), or against each alone, the
+    smallest kept (what any of the map's views shows is no change)."""
+    views = twin_views(x, config)
+    free = None
+    if net.config.visibility:
+        from diagnosis.evidence.visibility import seen_free
+
+        free = (seen_free(x.images, x.resolution_m), _free(x, config))
+
+    def prob(k: slice) -> torch.Tensor:
+        f = None if free is None else (free[0], free[1][:, k])
+        with torch.no_grad():
+            return torch.sigmoid(net.joint_logits(joint_inputs(x.images, views[:, k], f)))
+
+    if net.config.views > 1:
+        return prob(slice(None))
+    return torch.stack([prob(slice(k, k + 1)) for k in range(views.shape[1])]).amin(0)

@@ -196,12 +196,28 @@ def _views(x: EvidenceInputs) -> torch.Tensor:
     return views
 
 
+def reads_twin_free(config: EvidenceConfig) -> bool:
+    """Whether the evidence reads the map twins' own free space (``EvidenceInputs.twin_free``,
+    from ``stack_twins(..., free=True)``): the added side of the seen-through evidence, or a
+    joint change network that reads free space."""
+    if config.seen_added > 0:
+        return True
+    if config.kind == "learned" and config.model:
+        from diagnosis.evidence.learned import change_net
+
+        net = change_net(config.model).config
+        return net.compare == "joint" and net.visibility
+    return False
+
+
 def _free(x: EvidenceInputs, config: EvidenceConfig) -> torch.Tensor:
-    """The first ``config.twins`` twins' own free space ``[B, K, H, W]`` (``seen_added``)."""
+    """The first ``config.twins`` twins' own free space ``[B, K, H, W]`` (``seen_added``, a
+    joint change network)."""
     if x.twin_free is None:
+        why = f"with seen_added {config.seen_added}" if config.seen_added else "(a joint network)"
         raise ValueError(
-            f"evidence {config.kind!r} with seen_added {config.seen_added} reads the map twins' "
-            "own free space: pass EvidenceInputs.twin_free (stack_twins(..., free=True).free)"
+            f"evidence {config.kind!r} {why} reads the map twins' own free space: pass "
+            "EvidenceInputs.twin_free (stack_twins(..., free=True).free)"
         )
     want = (x.images.shape[0], config.twins, *x.images.shape[-2:])
     free = x.twin_free
@@ -297,23 +313,35 @@ def twin_distance(
     """Features ``[B, D, h, w]`` of the live images against those of their ``config.twins``
     map twins: per cell the smallest :func:`feature_distance` over the twins, upsampled to
     pixels; a window's value its mean over the ``config.region`` pixels (module docstring)."""
-    views = _views(x)
-    if views.shape[1] < config.twins:
-        raise ValueError(f"{config.kind} compares {config.twins} twins, {views.shape[1]} given")
+    views = twin_views(x, config)
     a = features(x.images)
-    h, w = x.images.shape[-2:]
-    cell_m = x.resolution_m * h / a.shape[-2]
+    cell_m = x.resolution_m * x.images.shape[-2] / a.shape[-2]
     tolerance = int(config.tolerance_m // cell_m + 1e-9)
     d = torch.stack(
         [feature_distance(a, features(views[:, k]), tolerance) for k in range(config.twins)]
     ).amin(0)  # what any of the map's views shows is no change
+    return twin_scores(x, config, d)
+
+
+def twin_views(x: EvidenceInputs, config: EvidenceConfig) -> torch.Tensor:
+    """The ``config.twins`` map views ``[B, K, C, H, W]`` the twin kinds compare with."""
+    views = _views(x)
+    if views.shape[1] < config.twins:
+        raise ValueError(f"{config.kind} compares {config.twins} twins, {views.shape[1]} given")
+    return views[:, : config.twins]
+
+
+def twin_scores(x: EvidenceInputs, config: EvidenceConfig, d: torch.Tensor) -> Evidence:
+    """Cell change scores ``d`` ``[B, h, w]`` of the live images against their map twins,
+    upsampled to pixels, with the seen-through evidence fused in; a window's value its mean
+    over the ``config.region`` pixels (module docstring)."""
+    views = twin_views(x, config)
+    h, w = x.images.shape[-2:]
     maps = F.interpolate(d[:, None], size=(h, w), mode="bilinear", align_corners=False)[:, 0]
     if config.seen_through > 0:  # what the live sensor saw through where the map stood
         from diagnosis.evidence.visibility import fuse_seen_through, removed_evidence
 
-        removed = removed_evidence(
-            x.images, views[:, : config.twins], x.resolution_m, reach_m=config.seen_reach_m
-        )
+        removed = removed_evidence(x.images, views, x.resolution_m, reach_m=config.seen_reach_m)
         maps = fuse_seen_through(maps, removed, config.seen_through)
     if config.seen_added > 0:  # live-occupied where the map's own sensors saw through
         from diagnosis.evidence.visibility import added_evidence, fuse_seen_through
@@ -323,7 +351,7 @@ def twin_distance(
         )
     if config.region == "all":
         return Evidence(maps.float(), region_means(maps, x.windows, x.mode), None)
-    occupied = ((x.images.amax(1) > 0) | (views[:, : config.twins].amax(dim=(1, 2)) > 0)).float()
+    occupied = ((x.images.amax(1) > 0) | (views.amax(dim=(1, 2)) > 0)).float()
     total = region_means(maps * occupied, x.windows, x.mode)
     share = region_means(occupied, x.windows, x.mode)
     values = torch.where(share > 0, total / share.clamp_min(1e-9), torch.zeros_like(total))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +35,31 @@ def test_train_change_then_detect_with_it(
     assert read_manifest(det, "detection")["key"]["change_net"] == file_digest(
         net / "change.safetensors"
     )
+
+
+def test_a_joint_network_detects_through_the_twins_free_space(
+    stacks: Path, classifier: Path, tmp_path: Path
+) -> None:
+    # --preset joint, shrunk: detect ray casts the twins' own free space the network reads
+    net = tmp_path / "joint"
+    small = [*TINY, "--views", "2", "--steps", "3"]
+    assert (
+        main(["-q", "train-change", str(stacks), "--out", str(net), "--preset", "joint", *small])
+        == 0
+    )
+    header = json.loads((net / "change.json").read_text())
+    assert header["config"]["compare"] == "joint" and header["config"]["views"] == 2
+    assert header["config"]["paste"]["added"] == 6  # the preset's, under the flags
+    det = tmp_path / "det"
+    rc = main(
+        ["-q", "detect", str(stacks), "--live", "2012-03-31", "--checkpoint", str(classifier),
+         "--out", str(det), "--live-every", "10", "--wfm-windows", "4", "--wfm-evidence-kind",
+         "learned", "--wfm-evidence-model", str(net / "change.safetensors"), "--device", "cpu",
+         "--no-progress"]
+    )  # fmt: skip
+    assert rc == 0
+    maps = Detection.load(det).maps
+    assert np.isfinite(maps).all() and maps.min() >= 0 and maps.max() > 0
 
 
 def test_unknown_session_is_one_line(

@@ -7,15 +7,20 @@ import pytest
 import torch
 
 from diagnosis.evidence.learn_change import (
+    LATE_FIELDS,
     ChangeNet,
     ChangeNetConfig,
     _batch,
     change_loss,
+    joint_inputs,
+    joint_loss,
     load_change_net,
     object_crops,
     train_change_net,
     training_pairs,
+    traversal_partners,
 )
+from toolkit.core.config import key_dict, to_dict
 from toolkit.core.errors import ConfigError
 from toolkit.image.preprocess import open_stacks
 
@@ -59,24 +64,94 @@ class TestPairs:
     def test_partners_come_from_another_traversal_nearby(self, map_stack) -> None:
         cfg = ChangeNetConfig(max_pair_m=3.0)
         a, p = training_pairs(map_stack, cfg)
-        assert len(a) > 0 and len(a) == len(p)
-        assert (map_stack.traversals[a] != map_stack.traversals[p]).all()
-        assert (np.linalg.norm(map_stack.xy[a] - map_stack.xy[p], axis=1) <= 3.0).all()
+        assert len(a) > 0 and p.shape == (len(a), 1)
+        assert (map_stack.traversals[a] != map_stack.traversals[p[:, 0]]).all()
+        assert (np.linalg.norm(map_stack.xy[a] - map_stack.xy[p[:, 0]], axis=1) <= 3.0).all()
+
+    def test_several_views_come_from_distinct_traversals(self) -> None:
+        # five images on a line, traversals 0 0 1 2 1: image 0's nearest other-traversal
+        # images are 2 (traversal 1, 2 m), 3 (traversal 2, 3 m), 4 (traversal 1 again: skipped)
+        xy = np.array([[0.0, 0], [1, 0], [2, 0], [3, 0], [2.5, 0]])
+        trav = np.array([0, 0, 1, 2, 1])
+        got = traversal_partners(xy, trav, 3, 10.0)
+        assert got[0].tolist() == [2, 3, -1]
+        assert got[3].tolist() == [4, 1, -1]  # traversal 1 (0.5 m; image 2 skipped), 0 (2 m)
+        assert traversal_partners(xy, trav, 3, 2.5)[0].tolist() == [2, -1, -1]  # within max_m
+        assert traversal_partners(xy, trav, 1, 10.0)[:, 0].tolist() == [2, 2, 1, 4, 3]
+
+    def test_views_on_the_tiny_world(self, map_stack) -> None:
+        cfg = ChangeNetConfig(compare="joint", views=3, max_pair_m=3.0)
+        a, p = training_pairs(map_stack, cfg)
+        assert p.shape == (len(a), 3) and (p[:, 0] >= 0).all()
+        nearest = training_pairs(map_stack, ChangeNetConfig(max_pair_m=3.0))
+        assert np.array_equal(nearest[0], a) and np.array_equal(nearest[1][:, 0], p[:, 0])
 
     def test_self_pairs(self, map_stack) -> None:
         a, p = training_pairs(map_stack, ChangeNetConfig(pairs="self"))
-        assert np.array_equal(a, p)
+        assert np.array_equal(a, p[:, 0])
 
     def test_a_batch_marks_what_it_pasted(self, map_stack) -> None:
-        cfg = ChangeNetConfig(nuisance=False)
+        cfg = ChangeNetConfig(nuisance=False, compare="joint", views=3)
         a, p = training_pairs(map_stack, cfg)
         rng = np.random.default_rng(0)
         crops = object_crops(map_stack.float_images(a[:20]), cfg.paste, rng)
-        x, y, changed, ignore = _batch(map_stack, a[:6], p[:6], crops, cfg, rng)
+        x = _batch(map_stack, a[:6], p[:6], crops, cfg, rng)
         original = torch.from_numpy(map_stack.float_images(a[:6]))
-        differs = (x != original).any(1)
-        assert changed.any() and not (differs & ~(changed | ignore)).any()
-        assert x.shape == y.shape == original.shape
+        differs = (x.a != original).any(1)
+        assert x.changed.any() and not (differs & ~(x.changed | x.ignore)).any()
+        assert x.a.shape == original.shape and x.b.shape == (6, 3, *original.shape[1:])
+        assert torch.equal(x.valid, torch.from_numpy(p[:6] >= 0))
+        assert not x.b[~x.valid].any() and all(x.b[k, v].any() for k, v in x.valid.nonzero())
+
+
+class TestJoint:
+    def test_inputs_summarise_the_views_there_are(self) -> None:
+        live = torch.zeros(1, 1, 2, 2)
+        views = torch.tensor([[[[[1.0, 0.0], [0.0, 0.0]]], [[[3.0, 0.0], [2.0, 0.0]]],
+                               [[[9.0, 9.0], [9.0, 9.0]]]]])  # fmt: skip
+        valid = torch.tensor([[True, True, False]])  # the third view is padding
+        free_live = torch.tensor([[[False, True], [False, False]]])
+        free_views = torch.zeros(1, 3, 2, 2, dtype=torch.bool)
+        free_views[0, 0, 1, 1] = free_views[0, 2] = True
+        x = joint_inputs(live, views, (free_live, free_views), valid)
+        assert x.shape == (1, 5, 2, 2)
+        assert torch.equal(x[0, 1], torch.tensor([[2.0, 0.0], [1.0, 0.0]]))  # mean
+        assert torch.equal(x[0, 2], torch.tensor([[3.0, 0.0], [2.0, 0.0]]))  # max
+        assert torch.equal(x[0, 3], free_live[0].float())
+        assert torch.equal(x[0, 4], torch.tensor([[0.0, 0.0], [0.0, 0.5]]))  # share free
+        assert joint_inputs(live, views, None).shape == (1, 3, 2, 2)  # no visibility
+
+    def test_loss_weighs_both_classes_equally(self) -> None:
+        occupied = torch.ones(1, 4, 4, dtype=torch.bool)
+        changed = torch.zeros_like(occupied)
+        changed[0, 0, 0] = True  # cell (0, 0) of 2 x 2 cells
+        nothing = torch.zeros_like(occupied)
+        loss, stats = joint_loss(torch.zeros(1, 2, 2), occupied, changed, nothing)
+        assert loss.item() == pytest.approx(2 * np.log(2))  # one changed, three unchanged
+        logits = torch.tensor([[[5.0, -5.0], [-5.0, -5.0]]])  # right about every cell
+        _, good = joint_loss(logits, occupied, changed, nothing)
+        assert good["pull"] == pytest.approx(np.log1p(np.exp(-5.0)), rel=1e-5)
+        assert good["push"] == pytest.approx(good["pull"], rel=1e-5)
+        assert good["gap"] == pytest.approx(10.0)
+        ignore = torch.zeros_like(occupied)
+        ignore[0, 2:, 2:] = True  # a shadow cell counts as neither
+        _, stats = joint_loss(
+            torch.tensor([[[0.0, -5.0], [-5.0, 50.0]]]), occupied, changed, ignore
+        )
+        assert stats["pull"] == pytest.approx(np.log1p(np.exp(-5.0)), rel=1e-5)
+
+    def test_refusals(self) -> None:
+        with pytest.raises(ConfigError, match="backbone own"):
+            ChangeNetConfig(compare="joint", backbone="head")
+        with pytest.raises(ConfigError, match="views 1"):
+            ChangeNetConfig(views=2)
+
+    def test_earlier_keys_unchanged(self) -> None:
+        # a features network trained before the joint fields keeps its run key
+        key = key_dict(ChangeNetConfig(), LATE_FIELDS)
+        assert not set(LATE_FIELDS) & set(key)
+        assert key == {k: v for k, v in to_dict(ChangeNetConfig()).items() if k not in LATE_FIELDS}
+        assert "compare" in key_dict(ChangeNetConfig(compare="joint"), LATE_FIELDS)
 
 
 def test_train_reuse_and_load(tiny_change_net: Path, tiny_change_config, map_stack) -> None:
@@ -98,7 +173,8 @@ def test_training_separates_pasted_changes(tiny_change_net: Path, map_stack) -> 
     a, p = training_pairs(map_stack, cfg)
     rng = np.random.default_rng(123)
     crops = object_crops(map_stack.float_images(a[-30:]), cfg.paste, rng)
-    x, y, changed, ignore = _batch(map_stack, a[:24], p[:24], crops, cfg, rng)
+    batch = _batch(map_stack, a[:24], p[:24], crops, cfg, rng)
+    x, y, changed, ignore = batch.a, batch.b[:, 0], batch.changed, batch.ignore
     occupied = (x.amax(1) > 0) | (y.amax(1) > 0)
 
     def gap(net: torch.nn.Module) -> float:
