@@ -237,3 +237,13 @@ def test_the_terrain_band_reaches_both_stacks_and_only_a_set_one_enters_the_key(
     assert demo_key(sloped)["terrain_cell_m"] == 2.0
     with pytest.raises(ConfigError, match="terrain_cell_m"):
         demo_config("quick", terrain_cell_m=-1.0)
+
+
+def test_the_change_network_preset_is_checked_and_only_a_changed_one_enters_the_key() -> None:
+    from diagnosis.demo import demo_key
+
+    assert demo_config().change_net == "joint"
+    assert "change_net" not in demo_key(demo_config())  # an old demo folder still resumes
+    assert demo_key(demo_config(change_net="features"))["change_net"] == "features"
+    with pytest.raises(ConfigError, match="change_net 'siamese' is not one of"):
+        demo_config(change_net="siamese")
