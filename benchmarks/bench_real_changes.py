@@ -16,6 +16,8 @@ sessions (``cpu`` preset), and scores against the pasted exact truth:
   session alone (one traversal, so ``pairs="self"``: each anchor is its own partner, each side
   with its own seasonal nuisance, objects cut from the other map images pasted in and the
   anchor's own cut out; the live session and the pasted truth are never read);
+- ``learned joint (own map)``: the same with the joint network (``CHANGE_NET_PRESETS["joint"]``,
+  one view: it reads the live image with its twins and what each sensor saw free);
 - ``learned (untrained)``: the change network at its initial weights (what its training adds);
 - ``twin pixels``: the map twins compared as raw pixels (no network);
 - ``dufomap``: the ray-casting peer (both sessions' scans integrated with their poses, every
@@ -54,7 +56,7 @@ from diagnosis.change.fusion import region_means
 from diagnosis.change.wfm import WFMConfig, wfm_windows
 from diagnosis.demo import keyed
 from diagnosis.evidence.baselines import baseline_maps
-from diagnosis.evidence.learn_change import ChangeNetConfig, train_change_net
+from diagnosis.evidence.learn_change import CHANGE_NET_PRESETS, ChangeNetConfig, train_change_net
 from diagnosis.evidence.registry import EvidenceConfig, EvidenceInputs, gather_evidence
 from diagnosis.evidence.twin import stack_twins, twin_difference
 from diagnosis.localizer.classifier import ClassifierConfig, ClassifierLocalizer, build_model
@@ -62,7 +64,7 @@ from diagnosis.localizer.maps import load_localizer
 from diagnosis.localizer.train_classifier import train_classifier
 from diagnosis.score.protocol import ProtocolConfig, baselines_for, render_protocol, score_maps
 from diagnosis.score.scoring import truths_for
-from toolkit.core.config import replace
+from toolkit.core.config import from_dict, replace
 from toolkit.core.io import write_json
 from toolkit.datasets import open_session
 from toolkit.image.places import PlaceConfig
@@ -89,10 +91,10 @@ SETS: dict[str, tuple[str, str, str, list[int], list[int]]] = {
     "balm revisit": (BALM, "pcd", "scans", [18, 19, 20], [24, 25, 26]),
 }
 METHODS = (
-    "default (sim)", "untrained", "learned (sim)", "learned (own map)", "learned (untrained)",
-    "twin pixels", "dufomap",
+    "default (sim)", "untrained", "learned (sim)", "learned (own map)", "learned joint (own map)",
+    "learned (untrained)", "twin pixels", "dufomap",
 )  # fmt: skip
-LEARNED = ("learned (sim)", "learned (own map)", "learned (untrained)")
+LEARNED = ("learned (sim)", "learned (own map)", "learned joint (own map)", "learned (untrained)")
 TWINS = 3  # map views compared (the map halves hold 3-6 scans)
 #: the peer at its ``fine`` preset (0.2 m voxels) integrating every scan: its default (every
 #: 12th, chosen on the simulator's 10 Hz sessions) integrates only the first of these 3-6 scan
@@ -134,12 +136,15 @@ def untrained_change_net(work: Path) -> Path:
     return train_change_net(stacks.stacks[stacks.map_session], cfg, work / "change-net-untrained")
 
 
-def own_change_net(mstack: ImageStack, out: Path, steps: int) -> Path:
+def own_change_net(mstack: ImageStack, out: Path, steps: int, joint: bool = False) -> Path:
     """A change network trained on the real map session alone (the trial's ``map``: one
     traversal, so ``pairs="self"``: the partner of an anchor is the anchor itself, each side
     with its own seasonal nuisance, objects cut from the other map images pasted in and the
-    anchor's own cut out). The live session and the pasted truth are never read."""
-    return train_change_net(mstack, ChangeNetConfig(pairs="self", steps=steps), out)
+    anchor's own cut out; ``joint``: the joint preset's network, one view). The live session
+    and the pasted truth are never read."""
+    preset = {**CHANGE_NET_PRESETS["joint"], "views": 1} if joint else {}
+    config = from_dict(ChangeNetConfig, {**preset, "pairs": "self", "steps": steps})
+    return train_change_net(mstack, config, out)
 
 
 def sim_classifier(work: Path, epochs: int) -> Path:
@@ -201,7 +206,7 @@ def run_trial(
     wfm = WFMConfig()
     twins = stack_twins(
         images, live.poses[ids], mstack, min(TWINS, len(mstack.scan_index)),
-        free=wfm.evidence.seen_added > 0,  # the added side's free space, when it is weighted
+        free=True,  # the joint network reads the twins' own free space
     )  # fmt: skip
     assert live.bev is not None
     windows = wfm_windows(wfm, ids, *images.shape[-2:])
@@ -211,11 +216,13 @@ def run_trial(
     t0 = time.perf_counter()
     own_net = own_change_net(mstack, here / "change-net", own_steps)
     train_s = time.perf_counter() - t0
+    own_joint = own_change_net(mstack, here / "change-net-joint", own_steps, joint=True)
     evidence = replace(wfm.evidence, twins=twins.views.shape[1])
     learned = replace(evidence, kind="learned")
     runs: list[tuple[str, ClassifierLocalizer, EvidenceConfig]] = [
         ("default (sim)", sim, evidence), ("untrained", untrained, evidence),
         ("learned (own map)", sim, replace(learned, model=str(own_net))),
+        ("learned joint (own map)", sim, replace(learned, model=str(own_joint))),
         *((m, sim, replace(learned, model=str(p))) for m, p in nets.items()),
     ]  # fmt: skip
     for method, loc, ev_cfg in runs:

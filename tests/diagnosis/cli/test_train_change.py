@@ -15,13 +15,8 @@ from toolkit.core.runfolder import file_digest, read_manifest
 TINY = ["--steps", "2", "--batch", "2", "--channels", "4", "--dim", "4", "--donors", "5"]
 
 
-def test_train_change_then_detect_with_it(
-    stacks: Path, classifier: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    net = tmp_path / "net"
-    assert main(["-q", "train-change", str(stacks), "--out", str(net), *TINY]) == 0
-    assert "2012-01-22" in capsys.readouterr().out and (net / "change.safetensors").is_file()
-    det = tmp_path / "det"
+def _detect_with(stacks: Path, classifier: Path, net: Path, det: Path) -> Path:
+    """``mapdiag detect`` of the spring season with the learned evidence of ``net``."""
     rc = main(
         ["-q", "detect", str(stacks), "--live", "2012-03-31", "--checkpoint", str(classifier),
          "--out", str(det), "--live-every", "10", "--wfm-windows", "4", "--wfm-evidence-kind",
@@ -29,6 +24,16 @@ def test_train_change_then_detect_with_it(
          "--no-progress"]
     )  # fmt: skip
     assert rc == 0
+    return det
+
+
+def test_train_change_then_detect_with_it(
+    stacks: Path, classifier: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    net = tmp_path / "net"
+    assert main(["-q", "train-change", str(stacks), "--out", str(net), *TINY]) == 0
+    assert "2012-01-22" in capsys.readouterr().out and (net / "change.safetensors").is_file()
+    det = _detect_with(stacks, classifier, net, tmp_path / "det")
     d = Detection.load(det)
     assert d.maps.shape[1:] == (128, 128) and np.isfinite(d.maps).all() and d.maps.max() > 0
     # the detection is keyed by the network's content, not only its path (retrained in place)
@@ -50,15 +55,7 @@ def test_a_joint_network_detects_through_the_twins_free_space(
     header = json.loads((net / "change.json").read_text())
     assert header["config"]["compare"] == "joint" and header["config"]["views"] == 2
     assert header["config"]["paste"]["added"] == 6  # the preset's, under the flags
-    det = tmp_path / "det"
-    rc = main(
-        ["-q", "detect", str(stacks), "--live", "2012-03-31", "--checkpoint", str(classifier),
-         "--out", str(det), "--live-every", "10", "--wfm-windows", "4", "--wfm-evidence-kind",
-         "learned", "--wfm-evidence-model", str(net / "change.safetensors"), "--device", "cpu",
-         "--no-progress"]
-    )  # fmt: skip
-    assert rc == 0
-    maps = Detection.load(det).maps
+    maps = Detection.load(_detect_with(stacks, classifier, net, tmp_path / "det")).maps
     assert np.isfinite(maps).all() and maps.min() >= 0 and maps.max() > 0
 
 
