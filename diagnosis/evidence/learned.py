@@ -6,7 +6,10 @@ the features are those of a network trained on the map season to move with chang
 put under nuisance (:mod:`diagnosis.evidence.learn_change`), read from the weights file
 ``EvidenceConfig.model``, and a feature is matched within the shift the network was trained
 with (its ``tolerance_m``, not the evidence's). A ``head`` network reads the diagnosed localizer's feature maps, an
-``own`` one the BEV images.
+``own`` one the BEV images. A ``joint`` network (``compare="joint"``) scores each cell itself
+from the live image, its map views and what each sensor saw free (:func:`joint_change`); its
+change probability takes the distance's place, the seen-through fusion and the window values
+unchanged.
 """
 
 from __future__ import annotations
