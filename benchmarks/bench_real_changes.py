@@ -113,6 +113,11 @@ TERRAIN_CELL_M = 2.0
 PASTE_RANGE_M = 20.0
 
 
+#: the joint network's partner is its own anchor on a one-traversal map: its pose is jittered
+#: (registration error) so that it meets some nuisance between "visits"
+JOINT_JITTER = {"jitter_m": 0.3, "jitter_deg": 1.0}
+
+
 def sim_world(work: Path) -> Any:
     """The tiny synthetic world, seed 0, preprocessed (cached in ``work``)."""
     data = work / "sim-world"
@@ -142,7 +147,7 @@ def own_change_net(mstack: ImageStack, out: Path, steps: int, joint: bool = Fals
     with its own seasonal nuisance, objects cut from the other map images pasted in and the
     anchor's own cut out; ``joint``: the joint preset's network, one view). The live session
     and the pasted truth are never read."""
-    preset = {**CHANGE_NET_PRESETS["joint"], "views": 1} if joint else {}
+    preset = {**CHANGE_NET_PRESETS["joint"], "views": 1, **JOINT_JITTER} if joint else {}
     config = from_dict(ChangeNetConfig, {**preset, "pairs": "self", "steps": steps})
     return train_change_net(mstack, config, out)
 

@@ -62,7 +62,7 @@ CHANGE_NET_KIND = "change-net"
 
 #: fields added after change networks were first trained: left out of the run key at their
 #: defaults, so networks trained before them still resume (toolkit.core.config.key_dict)
-LATE_FIELDS = ("compare", "visibility", "views")
+LATE_FIELDS = ("compare", "visibility", "views", "jitter_m", "jitter_deg")
 WEIGHTS = "change.safetensors"
 
 
@@ -95,6 +95,11 @@ class ChangeNetConfig:
         0.0, "shift a feature is matched within in training [m] (0: the same cell; faster)", ">= 0"
     )
     max_pair_m: float = param(3.0, "farthest partner from an anchor [m]", "> 0")
+    jitter_m: float = param(
+        0.0, "a partner is warped from its pose moved by up to this [m] (registration error)",
+        ">= 0",
+    )  # fmt: skip
+    jitter_deg: float = param(0.0, "... and turned by up to this [deg]", ">= 0")
     steps: int = param(150, "optimiser steps", ">= 1")
     batch: int = param(8, "pairs per step", ">= 1")
     lr: float = param(2e-3, "Adam learning rate", "> 0")
@@ -240,6 +245,7 @@ class Batch:
     valid: torch.Tensor
     changed: torch.Tensor
     ignore: torch.Tensor
+    poses: np.ndarray  # [n, V, 4, 4]: the poses the partners were warped from (jittered)
 
 
 def _batch(
@@ -250,13 +256,16 @@ def _batch(
     res = stack.bev.resolution_m if stack.bev else 1.0
     a = stack.float_images(anchors)
     valid = partners >= 0
+    poses = np.asarray(stack.poses)[np.where(valid, partners, anchors[:, None])]
+    if config.jitter_m > 0 or config.jitter_deg > 0:
+        poses = poses @ _jitter(poses.shape[:2], config.jitter_m, config.jitter_deg, rng)
     b = np.zeros((*partners.shape, *a.shape[1:]), dtype=a.dtype)
     for v in range(partners.shape[1]):
         ok = valid[:, v]
         if ok.any():
             p = partners[ok, v]
             b[ok, v] = warp_to_live(
-                torch.from_numpy(stack.float_images(p)), stack.poses[p], stack.poses[anchors[ok]],
+                torch.from_numpy(stack.float_images(p)), poses[ok, v], stack.poses[anchors[ok]],
                 res,
             ).numpy()  # fmt: skip
     changed = np.zeros((len(a), *a.shape[2:]), dtype=bool)
@@ -272,7 +281,21 @@ def _batch(
                 if rng.random() < 0.5:
                     b[k, v] = seasonal_nuisance(b[k, v], config.season, rng)
     t = torch.from_numpy
-    return Batch(t(a), t(b), t(valid), t(changed), t(ignore))
+    return Batch(t(a), t(b), t(valid), t(changed), t(ignore), poses)
+
+
+def _jitter(
+    shape: tuple[int, ...], max_m: float, max_deg: float, rng: np.random.Generator
+) -> np.ndarray:
+    """float64 ``[*shape, 4, 4]``: rigid motions in the sensor's plane, a shift of up to
+    ``max_m`` along each axis and a turn of up to ``max_deg``, uniform."""
+    shift = rng.uniform(-max_m, max_m, (*shape, 2))
+    yaw = np.deg2rad(rng.uniform(-max_deg, max_deg, shape))
+    out = np.broadcast_to(np.eye(4), (*shape, 4, 4)).copy()
+    out[..., 0, 0], out[..., 0, 1] = np.cos(yaw), -np.sin(yaw)
+    out[..., 1, 0], out[..., 1, 1] = np.sin(yaw), np.cos(yaw)
+    out[..., :2, 3] = shift
+    return out
 
 
 def _batch_free(
@@ -291,7 +314,7 @@ def _batch_free(
             p = partners[ok, v]
             raw = torch.from_numpy(stack.float_images(p))
             views[torch.from_numpy(ok), v] = twin_seen_free(
-                raw, stack.poses[p], stack.poses[anchors[ok]], res
+                raw, batch.poses[ok, v], stack.poses[anchors[ok]], res
             )
     return seen_free(batch.a, res), views
 

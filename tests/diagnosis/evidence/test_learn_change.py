@@ -11,6 +11,7 @@ from diagnosis.evidence.learn_change import (
     ChangeNet,
     ChangeNetConfig,
     _batch,
+    _jitter,
     change_loss,
     joint_inputs,
     joint_loss,
@@ -102,6 +103,32 @@ class TestPairs:
         assert x.a.shape == original.shape and x.b.shape == (6, 3, *original.shape[1:])
         assert torch.equal(x.valid, torch.from_numpy(p[:6] >= 0))
         assert not x.b[~x.valid].any() and all(x.b[k, v].any() for k, v in x.valid.nonzero())
+
+
+class TestJitter:
+    def test_motions_stay_within_their_bounds(self) -> None:
+        rng = np.random.default_rng(0)
+        t = _jitter((50, 3), 0.3, 2.0, rng)
+        assert t.shape == (50, 3, 4, 4)
+        assert np.abs(t[..., :2, 3]).max() <= 0.3 and np.abs(t[..., :2, 3]).max() > 0.2
+        yaw = np.rad2deg(np.arctan2(t[..., 1, 0], t[..., 0, 0]))
+        assert np.abs(yaw).max() <= 2.0 and np.abs(yaw).max() > 1.5
+        rot = t[..., :3, :3]
+        assert np.allclose(rot @ np.swapaxes(rot, -1, -2), np.eye(3))  # rigid
+        assert np.allclose(t[..., 2:, :], np.eye(4)[2:])  # in the sensor's plane
+        assert np.allclose(_jitter((2,), 0.0, 0.0, rng), np.eye(4))
+
+    def test_a_self_pair_is_warped_from_a_moved_pose(self, map_stack) -> None:
+        cfg = ChangeNetConfig(pairs="self", nuisance=False, push=False)
+        a, p = training_pairs(map_stack, cfg)
+        still = _batch(map_stack, a[:6], p[:6], [], cfg, np.random.default_rng(0))
+        assert torch.equal(still.a, still.b[:, 0])  # its own partner, unmoved
+        moved_cfg = ChangeNetConfig(pairs="self", nuisance=False, push=False, jitter_m=1.5)
+        moved = _batch(map_stack, a[:6], p[:6], [], moved_cfg, np.random.default_rng(0))
+        assert torch.equal(moved.a, still.a) and not torch.equal(moved.b, still.b)
+        # shifted in the sensor's frame: at most 1.5 m along each of its axes
+        offset = np.linalg.norm(moved.poses[:, 0, :2, 3] - map_stack.poses[a[:6]][:, :2, 3], axis=1)
+        assert (offset <= 1.5 * np.sqrt(2) + 1e-9).all() and offset.max() > 0.1
 
 
 class TestJoint:
