@@ -56,7 +56,7 @@ from diagnosis.change.fusion import region_means
 from diagnosis.change.wfm import WFMConfig, wfm_windows
 from diagnosis.demo import keyed
 from diagnosis.evidence.baselines import baseline_maps
-from diagnosis.evidence.learn_change import CHANGE_NET_PRESETS, ChangeNetConfig, train_change_net
+from diagnosis.evidence.learn_change import ChangeNetConfig, preset_config, train_change_net
 from diagnosis.evidence.registry import EvidenceConfig, EvidenceInputs, gather_evidence
 from diagnosis.evidence.twin import stack_twins, twin_difference
 from diagnosis.localizer.classifier import ClassifierConfig, ClassifierLocalizer, build_model
@@ -64,7 +64,7 @@ from diagnosis.localizer.maps import load_localizer
 from diagnosis.localizer.train_classifier import train_classifier
 from diagnosis.score.protocol import ProtocolConfig, baselines_for, render_protocol, score_maps
 from diagnosis.score.scoring import truths_for
-from toolkit.core.config import from_dict, replace
+from toolkit.core.config import replace
 from toolkit.core.io import write_json
 from toolkit.datasets import open_session
 from toolkit.image.places import PlaceConfig
@@ -147,8 +147,8 @@ def own_change_net(mstack: ImageStack, out: Path, steps: int, joint: bool = Fals
     with its own seasonal nuisance, objects cut from the other map images pasted in and the
     anchor's own cut out; ``joint``: the joint preset's network, one view). The live session
     and the pasted truth are never read."""
-    preset = {**CHANGE_NET_PRESETS["joint"], "views": 1, **JOINT_JITTER} if joint else {}
-    config = from_dict(ChangeNetConfig, {**preset, "pairs": "self", "steps": steps})
+    extra = {"views": 1, **JOINT_JITTER} if joint else {}
+    config = preset_config("joint" if joint else "features", pairs="self", steps=steps, **extra)
     return train_change_net(mstack, config, out)
 
 

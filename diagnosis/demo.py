@@ -31,13 +31,13 @@ from diagnosis.change.compare import comparison_table
 from diagnosis.demo_results import DemoMetrics, PairStudy, PairSweeps, Record
 from diagnosis.demo_settings import DemoConfig, demo_config
 from diagnosis.demo_steps import demo_world, multimap_record
-from diagnosis.evidence.learn_change import CHANGE_NET_PRESETS, ChangeNetConfig, train_change_net
+from diagnosis.evidence.learn_change import preset_config, train_change_net
 from diagnosis.localizer.classifier import ClassifierConfig
 from diagnosis.localizer.train_classifier import train_classifier
 from diagnosis.score.experiments import PairResult, diagnose_pair, pair_name, preset_scores
 from diagnosis.score.peers import pair_peers
 from retrieval.train import DescriptorTrainConfig, descriptor_config, train_descriptor
-from toolkit.core.config import from_dict, key_dict, replace, to_dict
+from toolkit.core.config import key_dict, replace, to_dict
 from toolkit.core.errors import ConfigError
 from toolkit.core.io import write_json
 from toolkit.core.runfolder import fingerprint, open_run, watch_begun
@@ -326,10 +326,7 @@ def _diagnose_pairs(
     net = None  # the learned evidence's change network, trained on the map season alone
     map_stack = stacks.stacks[stacks.map_session]
     if config.change_net_steps and len(set(map_stack.traversals.tolist())) > 1:
-        preset = CHANGE_NET_PRESETS[config.change_net]
-        net_cfg = from_dict(
-            ChangeNetConfig, {**preset, "steps": config.change_net_steps, "seed": config.seed}
-        )
+        net_cfg = preset_config(config.change_net, steps=config.change_net_steps, seed=config.seed)
         net = stages.run(
             "change net",
             partial(train_change_net, map_stack, net_cfg,

@@ -33,18 +33,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from diagnosis.evidence.learn_change import (
-        CHANGE_NET_PRESETS,
-        ChangeNetConfig,
-        train_change_net,
-    )  # fmt: skip
+    from diagnosis.evidence.learn_change import ChangeNetConfig, preset_config, train_change_net
     from diagnosis.localizer.maps import load_localizer
-    from toolkit.core.config import from_args, from_dict
+    from toolkit.core.config import from_args
     from toolkit.core.errors import ConfigError
     from toolkit.image.preprocess import open_stacks
 
-    base = from_dict(ChangeNetConfig, CHANGE_NET_PRESETS[args.preset])
-    config = from_args(ChangeNetConfig, args, base=base)
+    config = from_args(ChangeNetConfig, args, base=preset_config(args.preset))
     stacks = open_stacks(args.stacks)
     session = args.map_session or stacks.map_session
     if session not in stacks.stacks:

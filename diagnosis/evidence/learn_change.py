@@ -48,6 +48,7 @@ from diagnosis.evidence.bev_paste import BEVPasteConfig, object_crops, paste_bev
 from diagnosis.evidence.nuisance import NuisanceConfig, seasonal_nuisance
 from diagnosis.evidence.registry import feature_distance
 from diagnosis.evidence.twin import twin_candidates, warp_to_live
+from diagnosis.evidence.visibility import seen_free, twin_seen_free
 from diagnosis.localizer.protocol import FeatureLocalizer
 from toolkit.core.config import check_fields, key_dict, param, to_dict
 from toolkit.core.errors import ConfigError
@@ -124,6 +125,13 @@ CHANGE_NET_PRESETS: dict[str, dict[str, Any]] = {
     "features": {},
     "joint": {"compare": "joint", "views": 4, "steps": 1200, "paste": {"added": 6, "removed": 6}},
 }
+
+
+def preset_config(name: str, **overrides: Any) -> ChangeNetConfig:
+    """The :data:`CHANGE_NET_PRESETS` entry ``name`` as a config, ``overrides`` on top."""
+    from toolkit.core.config import from_dict
+
+    return from_dict(ChangeNetConfig, {**CHANGE_NET_PRESETS[name], **overrides})
 
 
 def _block(a: int, b: int, **conv: Any) -> list[nn.Module]:
@@ -246,6 +254,10 @@ class Batch:
     changed: torch.Tensor
     ignore: torch.Tensor
     poses: np.ndarray  # [n, V, 4, 4]: the poses the partners were warped from (jittered)
+    #: joint with visibility: what the anchors' sensors ``[n, H, W]`` and the partners' own
+    #: sensors (warped into the anchors' frames, ``[n, V, H, W]``) saw free, as the evidence
+    #: reads them
+    free: tuple[torch.Tensor, torch.Tensor] | None = None
 
 
 def _batch(
@@ -260,14 +272,17 @@ def _batch(
     if config.jitter_m > 0 or config.jitter_deg > 0:
         poses = poses @ _jitter(poses.shape[:2], config.jitter_m, config.jitter_deg, rng)
     b = np.zeros((*partners.shape, *a.shape[1:]), dtype=a.dtype)
+    reads_free = config.compare == "joint" and config.visibility
+    views_free = torch.zeros((*partners.shape, *a.shape[2:]), dtype=torch.bool)
     for v in range(partners.shape[1]):
         ok = valid[:, v]
         if ok.any():
-            p = partners[ok, v]
-            b[ok, v] = warp_to_live(
-                torch.from_numpy(stack.float_images(p)), poses[ok, v], stack.poses[anchors[ok]],
-                res,
-            ).numpy()  # fmt: skip
+            raw = torch.from_numpy(stack.float_images(partners[ok, v]))
+            b[ok, v] = warp_to_live(raw, poses[ok, v], stack.poses[anchors[ok]], res).numpy()
+            if reads_free:
+                views_free[torch.from_numpy(ok), v] = twin_seen_free(
+                    raw, poses[ok, v], stack.poses[anchors[ok]], res
+                )
     changed = np.zeros((len(a), *a.shape[2:]), dtype=bool)
     ignore = np.zeros_like(changed)
     for k in range(len(a)):
@@ -281,7 +296,8 @@ def _batch(
                 if rng.random() < 0.5:
                     b[k, v] = seasonal_nuisance(b[k, v], config.season, rng)
     t = torch.from_numpy
-    return Batch(t(a), t(b), t(valid), t(changed), t(ignore), poses)
+    free = (seen_free(t(a), res), views_free) if reads_free else None
+    return Batch(t(a), t(b), t(valid), t(changed), t(ignore), poses, free)
 
 
 def _jitter(
@@ -296,27 +312,6 @@ def _jitter(
     out[..., 1, 0], out[..., 1, 1] = np.sin(yaw), np.cos(yaw)
     out[..., :2, 3] = shift
     return out
-
-
-def _batch_free(
-    stack: ImageStack, batch: Batch, anchors: np.ndarray, partners: np.ndarray
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """What the sensors of a batch saw free, as the evidence reads them: the anchors' own
-    (pasted) images ``[n, H, W]`` and the partners' own sensors, warped into the anchors'
-    frames ``[n, V, H, W]``."""
-    from diagnosis.evidence.visibility import seen_free, twin_seen_free
-
-    res = stack.bev.resolution_m if stack.bev else 1.0
-    views = torch.zeros(batch.valid.shape + batch.a.shape[2:], dtype=torch.bool)
-    for v in range(partners.shape[1]):
-        ok = partners[:, v] >= 0
-        if ok.any():
-            p = partners[ok, v]
-            raw = torch.from_numpy(stack.float_images(p))
-            views[torch.from_numpy(ok), v] = twin_seen_free(
-                raw, batch.poses[ok, v], stack.poses[anchors[ok]], res
-            )
-    return seen_free(batch.a, res), views
 
 
 def _cells(
@@ -423,17 +418,13 @@ def _train(
     for _ in tqdm(range(config.steps), desc="change net", disable=not progress):
         pick = rng.integers(len(anchors), size=config.batch)
         x = _batch(stack, anchors[pick], partners[pick], crops, config, rng)
-        b0 = x.b[:, 0]
         occupied = (x.a.amax(1) > 0) | (x.b.amax(dim=(1, 2)) > 0)
         if joint:
-            free = (
-                _batch_free(stack, x, anchors[pick], partners[pick]) if config.visibility else None
-            )
-            inputs = joint_inputs(x.a, x.b, free, x.valid)
+            inputs = joint_inputs(x.a, x.b, x.free, x.valid)
             loss, stats = joint_loss(net.joint_logits(inputs), occupied, x.changed, x.ignore)
         else:
             loss, stats = change_loss(
-                net(x.a, localizer), net(b0, localizer), occupied, x.changed, x.ignore,
+                net(x.a, localizer), net(x.b[:, 0], localizer), occupied, x.changed, x.ignore,
                 config.margin, tolerance,
             )  # fmt: skip
         opt.zero_grad()
