@@ -1,13 +1,16 @@
-"""Cell-level scoring: the protocol's three change sides sorted once per image vs once per side.
+"""Cell-level scoring: the protocol's three change sides, each image's cells ranked by one sort
+of its pixels, vs the definition (each side's cells sorted on their own).
 
 The protocol (``diagnosis.score.protocol``) scores every change map on the occupied cells for
 ``all``, ``added`` and ``removed`` changes, and every no-localizer baseline likewise; the demo
 makes ~100k such per-image rankings. Side by side in one run, on the demo's geometry (128 px
-maps over 256 x 256 truth cells, with its occupied and changed fractions): (a) ``cell_level``
-per side, each image's ranked cells sorted once per side; (b) ``cell_levels`` with the three
-sides, the cells any side ranks sorted once. Both must give identical APs; the ratio (a)/(b)
-is the speed-up. ``removed`` ranks every cell the live scan leaves empty (98% of them), so
-that sort dominates and the gain is the two small ones.
+maps over 256 x 256 truth cells, with its occupied and changed fractions): (a) per side, the
+side's kept cells sorted (the reference definition, ``both_aps`` of the resampled scores);
+(b) the cells any side ranks sorted once, the way before this (one sort of ~64k cells per
+image); (c) ``cell_levels``: the 16k pixels sorted once and each pixel's cells taken in that
+order (``toolkit.score.metrics.cells_descending``). All must give identical APs; the ratios
+are the speed-ups. ``removed`` ranks every cell the live scan leaves empty (98% of them), so
+its sort dominates (a) and (b).
 
     .venv/bin/python benchmarks/bench_scoring.py [--images 120] [--repeats 3]
 """
@@ -20,7 +23,8 @@ import time
 
 import numpy as np
 
-from toolkit.score.metrics import ChangeSide, cell_level, cell_levels
+from toolkit.score.ap import both_aps, descending, ranked_aps
+from toolkit.score.metrics import ChangeSide, cell_levels, resample, scored_cells
 from toolkit.truth.cells import CellTruth
 
 SIDES: tuple[ChangeSide, ...] = ("all", "added", "removed")
@@ -59,23 +63,50 @@ def main() -> None:
     maps, truths = world(args.images)
 
     def per_side() -> list[np.ndarray]:
-        return [cell_level(maps, truths, cells="occupied", side=s).ap for s in SIDES]
+        out = np.full((len(SIDES), len(truths)), np.nan)
+        for i, t in enumerate(truths):
+            scores = resample(maps[i], 256)
+            for v, side in enumerate(SIDES):
+                keep, positives = scored_cells(t, "occupied", side)
+                if positives[keep].any():
+                    out[v, i] = both_aps(scores[keep], positives[keep])[0]
+        return list(out)
 
-    def shared() -> list[np.ndarray]:
+    def cells_once() -> list[np.ndarray]:
+        out = np.full((len(SIDES), len(truths)), np.nan)
+        for i, t in enumerate(truths):
+            scores = resample(maps[i], 256).ravel()
+            kept = [tuple(m.ravel() for m in scored_cells(t, "occupied", s)) for s in SIDES]
+            ranked = np.flatnonzero(np.logical_or.reduce([k for k, _ in kept]))
+            order = ranked[descending(scores[ranked])]
+            for v, (keep, positives) in enumerate(kept):
+                r = order[keep[order]]
+                if positives[r].any():
+                    out[v, i] = ranked_aps(scores[r], positives[r])[0]
+        return list(out)
+
+    def pixels_once() -> list[np.ndarray]:
         return [s.ap for s in cell_levels(maps, truths, [("occupied", s) for s in SIDES])]
 
-    for a, b in zip(per_side(), shared(), strict=True):
-        if not np.array_equal(a, b, equal_nan=True):
-            raise SystemExit("the shared sort changed an AP")
-    times: dict[str, list[float]] = {"per side": [], "shared": []}
+    ways = {"per side": per_side, "cells once": cells_once, "pixels once": pixels_once}
+    reference = per_side()
+    for name, f in ways.items():
+        for a, b in zip(reference, f(), strict=True):
+            if not np.array_equal(a, b, equal_nan=True):
+                raise SystemExit(f"{name} changed an AP")
+    times: dict[str, list[float]] = {k: [] for k in ways}
     for _ in range(args.repeats):
-        for name, f in (("per side", per_side), ("shared", shared)):
+        for name, f in ways.items():
             t0 = time.perf_counter()
             f()
             times[name].append(time.perf_counter() - t0)
-    slow, fast = (statistics.median(times[k]) for k in ("per side", "shared"))
-    print(f"{args.images} images x 3 sides, median of {args.repeats}: per side {slow:.2f} s, "
-          f"sorted once {fast:.2f} s -> x{slow / fast:.2f} (identical APs)")  # fmt: skip
+    med = {k: statistics.median(v) for k, v in times.items()}
+    print(
+        f"{args.images} images x 3 sides, median of {args.repeats}: "
+        + ", ".join(f"{k} {v:.2f} s" for k, v in med.items())
+        + f" -> pixels once x{med['cells once'] / med['pixels once']:.2f} over cells once, "
+        f"x{med['per side'] / med['pixels once']:.2f} over per side (identical APs)"
+    )
 
 
 if __name__ == "__main__":

@@ -116,6 +116,11 @@ def _pairs(config: DemoConfig, sessions: list[str]) -> list[tuple[str, str]]:
     return out
 
 
+def detailed_pairs(pairs: list[T], n: int) -> list[T]:
+    """The pairs the studies beside the diagnosis run on: the first ``n`` (0: every one)."""
+    return pairs[:n] if n else list(pairs)
+
+
 DEMO_KIND = "demo"
 
 
@@ -144,10 +149,11 @@ def run_demo(
 
 
 def demo_key(config: DemoConfig) -> dict[str, Any]:
-    """What a demo folder is keyed by: the configuration but the device (``terrain_cell_m``
-    and ``change_net`` only when set, so demo folders made before the fields still resume; the
-    change network's own run folder is keyed by its settings)."""
-    late = ("terrain_cell_m", "change_net")
+    """What a demo folder is keyed by: the configuration but the device (``terrain_cell_m``,
+    ``change_net`` and ``detail_pairs`` only when set, so demo folders made before the fields
+    still resume, every stage's results recomputed or read back; the change network's own run
+    folder is keyed by its settings)."""
+    late = ("terrain_cell_m", "change_net", "detail_pairs")
     return {k: v for k, v in key_dict(config, late).items() if k != "device"}
 
 
@@ -188,9 +194,10 @@ def _run_demo(out: Path, config: DemoConfig, progress: bool) -> DemoResult:
         if config.multimap
         else None
     )
+    detailed = detailed_pairs(pairs, config.detail_pairs)
     maintenance = (
         stages.run("map maintenance", partial(steps.maintenance, stacks, classifier, descriptor,
-                   pairs, out, config, progress))
+                   detailed, out, config, progress))
         if config.maintenance
         else None
     )  # fmt: skip
@@ -320,8 +327,10 @@ def _diagnose_pairs(
     kinds: tuple[str, ...],
     progress: bool,
 ) -> _PairRecords:
-    """Per season pair: the map's localizers, the diagnosis (scored on the truths ``kinds``),
-    the presets, the study (on the first pair with ``truth`` only) and the sweeps."""
+    """Per season pair: the map's localizers, the diagnosis, the learned evidence and the
+    peer; on the first ``config.detail_pairs`` pairs the diagnosis is scored on every truth of
+    ``kinds`` (else on ``truth`` alone), with the paper preset and the sweeps; the study on the
+    first pair with ``truth`` only."""
     found = _PairRecords()
     net = None  # the learned evidence's change network, trained on the map season alone
     map_stack = stacks.stacks[stacks.map_session]
@@ -332,7 +341,10 @@ def _diagnose_pairs(
             partial(train_change_net, map_stack, net_cfg,
                     keyed(out / "runs", "change-net", net_cfg), progress=progress),
         )  # fmt: skip
-    for map_session, live_session in _pairs(config, list(stacks.stacks)):
+    season_pairs = _pairs(config, list(stacks.stacks))
+    detailed = detailed_pairs(season_pairs, config.detail_pairs)
+    for map_session, live_session in season_pairs:
+        detail = (map_session, live_session) in detailed
         name = pair_name(map_session, live_session)
         folder = out / "pairs" / name.replace("->", "-")
         localizers = stages.run(
@@ -350,15 +362,16 @@ def _diagnose_pairs(
                 live_session,
                 folder,
                 detect_config=steps.detect_config(config, config.live_every),
-                truth_kinds=kinds,
+                truth_kinds=kinds if detail else (truth,),
                 progress=progress,
             ),
         )
         found.pairs.append(pair)
         found.presets[name] = stages.run(
             "presets",
-            partial(steps.presets, stacks, localizers, pair, folder, config, truth, progress),
-        )
+            partial(steps.presets, stacks, localizers, pair, folder, config, truth, progress,
+                    paper=detail),
+        )  # fmt: skip
         if net is not None:  # the learned evidence beside the default (issue 19)
             base = steps.detect_config(config, config.live_every)
             evidence = replace(base.wfm.evidence, kind="learned", model=str(net))
@@ -380,10 +393,11 @@ def _diagnose_pairs(
             found.study[name] = stages.run(
                 "study", partial(steps.study, stacks, localizers, pair, config, truth)
             )
-        found.sweeps[name] = stages.run(
-            "sweeps",
-            partial(steps.sweeps, stacks, localizers, pair, folder, config, truth, progress),
-        )
+        if detail:
+            found.sweeps[name] = stages.run(
+                "sweeps",
+                partial(steps.sweeps, stacks, localizers, pair, folder, config, truth, progress),
+            )
     return found
 
 

@@ -65,17 +65,29 @@ class DemoConfig:
         (0.05, 0.1, 0.2), "relevance feedback: DSL query fractions swept", "(0, 1]",
         was=("budgets",),
     )  # fmt: skip
-    data_truth: bool = param(True, "also make registration-based ground truth")
+    data_truth: bool = param(
+        True, "also make registration-based ground truth (on the --detail-pairs)"
+    )
     multimap: bool = param(True, "run multi-map mutual diagnosis (one classifier per season)")
     maintenance: bool = param(
-        True, "map maintenance: update each map with a budget of the next season (driven twice)"
-    )
+        True, "map maintenance: update each map with a budget of the next season (driven "
+        "twice; on the --detail-pairs)",
+    )  # fmt: skip
     survey_fractions: tuple[float, ...] = param(
         (0.05, 0.1, 0.2, 0.4), "map maintenance: survey fractions (of the update half)", "(0, 1]",
         was=("maintenance_budgets",),
     )  # fmt: skip
     maintenance_draws: int = param(2, "map maintenance: random draws per survey fraction", ">= 1")
     realism_every: int = param(40, "realism table: every k-th scan of each session", ">= 1")
+    detail_pairs: int = param(
+        # the demo's 10-minute budget (seed 0, per pair on this machine, 2 vCPU): the paper
+        # preset ~19 s, the sweeps ~20 s, the registration truth ~10 s, map maintenance ~28 s;
+        # benchmarks/bench_change_detection.py and bench_update.py run every pair
+        1, "the studies beside the diagnosis run on the first N pairs (0: every pair): the "
+        "seeds' own settings (paper preset), the MS / TH / strategy sweeps, the registration "
+        "truth and map maintenance; the diagnosis on the main truth, the learned evidence and "
+        "the peer run on every pair", ">= 0",
+    )  # fmt: skip
     study_sides: tuple[int, ...] = param(
         (25, 50, 75, 100), "study: mask sides [px] whose localizability is measured", ">= 1"
     )

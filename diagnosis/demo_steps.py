@@ -187,14 +187,15 @@ def presets(
     config: DemoConfig,
     truth: str,
     progress: bool,
+    paper: bool = True,
 ) -> Record:
-    """The default evidence and seed 001's literal settings side by side, with intervals."""
-    default = detect_config(config, config.live_every)
-    paper = replace(default, wfm=wfm_preset("paper", windows=config.windows, seed=config.seed))
-    return preset_scores(
-        stacks, localizers, pair, folder, {"default": default, "paper": paper}, truth=truth,
-        progress=progress,
-    )  # fmt: skip
+    """The default evidence and (``paper``) seed 001's literal settings side by side, with
+    intervals."""
+    presets = {"default": detect_config(config, config.live_every)}
+    if paper:
+        wfm = wfm_preset("paper", windows=config.windows, seed=config.seed)
+        presets["paper"] = replace(presets["default"], wfm=wfm)
+    return preset_scores(stacks, localizers, pair, folder, presets, truth=truth, progress=progress)
 
 
 def sweep_subset(pair: PairResult, config: DemoConfig, truths: tuple[str, ...]) -> PairResult:

@@ -319,7 +319,8 @@ def _sweeps_section(r: ReportInputs) -> Section:
         "Sweeps and relevance feedback",
         text=[
             "Mask size MS and the truth's height threshold TH (seed 001 Fig. 5); queries "
-            "made vs mAP for the relevance-feedback strategies (seed 000 Fig. 7)."
+            "made vs mAP for the relevance-feedback strategies (seed 000 Fig. 7), on "
+            f"{', '.join(r.metrics.sweeps) or 'no pair'} (the demo's --detail-pairs)."
         ],
         figures=sweep_figures(r.metrics.sweeps, r.figs),
     )

@@ -59,6 +59,12 @@ def preset_rows(presets: Mapping[str, Any]) -> list[list[str]]:
     return rows
 
 
+def _paper_pairs(presets: Mapping[str, Any]) -> str:
+    """The pairs whose rows hold the paper preset, in words."""
+    pairs = [p for p, by in presets.items() if any("paper" in v for v in by.values())]
+    return ", ".join(pairs) if pairs else "no pair"
+
+
 def preset_section(presets: Mapping[str, Any]) -> Section:
     """The protocol's table of the demo's ``metrics.presets``."""
     return Section(
@@ -74,7 +80,9 @@ def preset_section(presets: Mapping[str, Any]) -> Section:
             "evidence. It reads the images themselves, not a localizer's features, so its rows "
             "are the same for both localizers. "
             "paper: seed 001 literally (erased windows, "
-            "1/sum(1/r) rank fusion, the entropy bonus). Each ratio has its paired-bootstrap "
+            "1/sum(1/r) rank fusion, the entropy bonus), on "
+            f"{_paper_pairs(presets)} (the demo's --detail-pairs; "
+            "benchmarks/bench_change_detection.py runs every pair). Each ratio has its paired-bootstrap "
             "95% interval over the live images. 'best baseline' is the best detector that "
             "uses the live image alone (emptiness, sparsity, range, height; "
             "diagnosis.evidence.baselines), chosen on these very images. 'added' ranks the cells the "

@@ -67,11 +67,20 @@ def test_demo_writes_report_metrics_and_figures(demo_run: DemoResult, demo: Path
     assert text == to_json(demo_run.metrics.to_dict())  # the typed results are what it holds
     metrics = json.loads(text)
     assert set(metrics["pairs"]) == {"WI->SP", "SP->SU"}
-    for pair in metrics["pairs"].values():
+    for name, pair in metrics["pairs"].items():
         for localizer in ("classifier", "retrieval"):
             s = pair[localizer]["exact"]
             assert 0 < s["cell"]["positive_rate"] < 1 and s["cell"]["map"] > 0
-            assert "data" in pair[localizer]
+            # the registration truth on the first pair only (detail_pairs 1)
+            assert ("data" in pair[localizer]) == (name == "WI->SP")
+    assert set(metrics["truth_agreement"]) == {"WI->SP"}
+    # the paper preset and the sweeps on the first pair only (detail_pairs 1), the default
+    # evidence, the learned one and the peer on both
+    assert set(metrics["sweeps"]) == {"WI->SP"}
+    first, second = (metrics["presets"][p]["classifier"] for p in ("WI->SP", "SP->SU"))
+    assert {"default", "paper", "learned"} <= set(first)
+    assert {"default", "learned"} <= set(second) and "paper" not in second
+    assert "dufomap" in metrics["presets"]["SP->SU"]
     assert metrics["multimap"]["maps"] == ["2012-01-22", "2012-03-31", "2012-08-04", "2012-11-17"]
     for a in metrics["truth_agreement"].values():  # registration truth vs exact truth
         assert a["images"] > 0 and a["f1"] > 2 * a["chance_f1"]
@@ -191,6 +200,15 @@ def test_a_pair_of_an_unknown_session_is_refused_listing_the_sessions(spec: str)
     assert repr(missing) in message
 
 
+def test_the_studies_run_on_the_first_detail_pairs() -> None:
+    from diagnosis.demo import detailed_pairs
+
+    pairs = [("a", "b"), ("b", "c"), ("c", "d")]
+    assert detailed_pairs(pairs, 1) == [("a", "b")]
+    assert detailed_pairs(pairs, 2) == pairs[:2] and detailed_pairs(pairs, 5) == pairs
+    assert detailed_pairs(pairs, 0) == pairs  # 0: every pair
+
+
 def test_a_pair_of_one_session_is_refused() -> None:
     config = demo_config("quick", pairs=("2012-03-31:2012-03-31",))
     with pytest.raises(ConfigError, match="one session"):
@@ -243,6 +261,8 @@ def test_the_change_network_preset_is_checked_and_only_a_changed_one_enters_the_
     from diagnosis.demo import demo_key
 
     assert demo_config().change_net == "joint"
+    assert "detail_pairs" not in demo_key(demo_config())  # likewise
+    assert demo_key(demo_config(detail_pairs=0))["detail_pairs"] == 0
     assert "change_net" not in demo_key(demo_config())  # an old demo folder still resumes
     assert demo_key(demo_config(change_net="features"))["change_net"] == "features"
     with pytest.raises(ConfigError, match="change_net 'siamese' is not one of"):

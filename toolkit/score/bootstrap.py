@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from toolkit.score.ap import average_precision
+from toolkit.score.ap import descending
 
 
 @dataclass(frozen=True)
@@ -140,11 +140,12 @@ def ratio_of_means(
     if not len(a):
         return Interval(float("nan"), float("nan"), float("nan"), 0)
 
-    def stat(idx: np.ndarray) -> float:
-        den = b[idx].mean()
-        return float(a[idx].mean() / den) if den > 0 else float("nan")
+    def stat(idx: np.ndarray) -> np.ndarray:  # [R, n] draws at once (the same draws)
+        den = b[idx].mean(axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(den > 0, a[idx].mean(axis=1) / den, np.nan)
 
-    return paired_bootstrap(stat, len(a), resamples=resamples, seed=seed)
+    return paired_bootstrap(stat, len(a), resamples=resamples, seed=seed, batched=True)
 
 
 def pooled_ap_ratio(
@@ -160,6 +161,8 @@ def pooled_ap_ratio(
 
     Region level: ``scores``, ``labels`` (and ``reference`` scores, and ``use``) ``[B, M]``;
     the reference defaults to random scores, whose expected AP is the positive rate.
+    An image drawn k times enters its resample's pool k times, its windows as k tied copies
+    (:class:`_PooledRanking`), so the windows are sorted once, not once per resample.
     """
     s, y = np.asarray(scores, float), np.asarray(labels, bool)
     if s.shape != y.shape or s.ndim != 2:
@@ -168,14 +171,60 @@ def pooled_ap_ratio(
     if r is not None and r.shape != s.shape:
         raise ValueError(f"reference {r.shape} differs from scores {s.shape}")
     u = np.ones_like(y) if use is None else np.asarray(use, bool)
+    image = np.nonzero(u)[0]
+    yy = y[u]
+    b = len(s)
+    ranked = _PooledRanking(s[u], yy, image, b)
+    ref = None if r is None else _PooledRanking(r[u], yy, image, b)
 
-    def stat(idx: np.ndarray) -> float:
-        keep = u[idx]
-        yy = y[idx][keep]
-        if not yy.any():
-            return float("nan")
-        ap = average_precision(s[idx][keep], yy)
-        den = yy.mean() if r is None else average_precision(r[idx][keep], yy)
-        return float(ap / den) if den > 0 else float("nan")
+    def stat(idx: np.ndarray) -> np.ndarray:
+        out = np.empty(len(idx))
+        for a in range(0, len(idx), _CHUNK):  # [chunk, blocks] counts at a time
+            part = idx[a : a + _CHUNK]
+            rows = np.repeat(np.arange(len(part)) * b, part.shape[1])
+            draws = np.bincount(rows + part.ravel(), minlength=len(part) * b)
+            draws = draws.reshape(len(part), b).astype(np.float64)
+            ap = ranked.ap(draws)
+            if ref is None:  # random scores: the drawn pool's positive rate
+                tp, total = ranked.positives @ draws.T, ranked.items @ draws.T
+                den = np.divide(tp, total, out=np.zeros(len(part)), where=total > 0)
+            else:
+                den = ref.ap(draws)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                out[a : a + _CHUNK] = np.where(den > 0, ap / den, np.nan)
+        return out
 
-    return paired_bootstrap(stat, len(s), resamples=resamples, seed=seed)
+    return paired_bootstrap(stat, b, resamples=resamples, seed=seed, batched=True)
+
+
+#: resamples scored at a time by :func:`pooled_ap_ratio` (bounds its memory)
+_CHUNK = 128
+
+
+class _PooledRanking:
+    """Items ``[K]`` of ``B`` images ranked once, for the all-point AP
+    (:func:`toolkit.score.ap.average_precision`) of any multiset of the images: per image,
+    its positives and items up to each tie block holding a positive (the others add nothing),
+    so a draw's true positives and flagged items per block are one product with its image
+    counts (whole numbers, exact)."""
+
+    def __init__(self, scores: np.ndarray, labels: np.ndarray, image: np.ndarray, b: int):
+        order = descending(scores)
+        s = scores[order]
+        block = np.concatenate([[0], np.cumsum(np.diff(s) != 0)]) if len(s) else s[:0]
+        blocks = int(block[-1]) + 1 if len(s) else 0
+        pos, cnt = np.zeros((2, b, blocks))
+        np.add.at(cnt, (image[order], block.astype(np.int64)), 1.0)
+        np.add.at(pos, (image[order], block.astype(np.int64)), labels[order].astype(float))
+        hits = pos.any(axis=0)  # only a block holding a positive adds to the AP
+        self.tp, self.flagged = np.cumsum(pos, axis=1)[:, hits], np.cumsum(cnt, axis=1)[:, hits]
+        self.positives, self.items = pos.sum(1), cnt.sum(1)
+
+    def ap(self, draws: np.ndarray) -> np.ndarray:
+        """``[R]`` APs of the pools with image counts ``draws`` ``[R, B]`` (NaN: no positive)."""
+        tp, flagged = draws @ self.tp, draws @ self.flagged
+        precision = np.divide(tp, flagged, out=np.zeros_like(tp), where=flagged > 0)
+        gain = np.diff(tp, axis=1, prepend=0.0)
+        total = tp[:, -1] if tp.shape[1] else np.zeros(len(draws))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(total > 0, (gain * precision).sum(1) / total, np.nan)

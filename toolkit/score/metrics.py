@@ -12,6 +12,7 @@ point-level rates (live points back-projected to their cells) are :mod:`toolkit.
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -45,6 +46,33 @@ def resample(change_map: np.ndarray, size: int) -> np.ndarray:
     rows = np.floor(centre * h / size).astype(np.int64)
     cols = np.floor(centre * w / size).astype(np.int64)
     return np.asarray(change_map)[rows[:, None], cols[None, :]]
+
+
+@functools.lru_cache(maxsize=8)
+def _cells_of_pixels(h: int, w: int, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cells of a ``[size, size]`` grid grouped by the ``[H, W]`` pixel :func:`resample`
+    reads for them: flat cell ids in pixel order, each pixel's first position and its count."""
+    centre = np.arange(size) + 0.5
+    rows = np.floor(centre * h / size).astype(np.int64)
+    cols = np.floor(centre * w / size).astype(np.int64)
+    pixel = (rows[:, None] * w + cols[None, :]).ravel()
+    cells = np.argsort(pixel, kind="stable")
+    counts = np.bincount(pixel, minlength=h * w)
+    starts = np.cumsum(counts) - counts
+    return cells, starts, counts
+
+
+def cells_descending(change_map: np.ndarray, size: int) -> np.ndarray:
+    """int ``[size * size]``: every flat cell of :func:`resample` ``(change_map, size)`` in
+    :func:`~toolkit.score.ap.descending` order of its score. The cells of one pixel share its
+    score, so sorting the ``H x W`` pixels once ranks the cells (4x fewer items at the
+    default 0.3 m cells under 0.6 m pixels); ties stay ties, which AP takes per block."""
+    h, w = change_map.shape
+    cells, starts, counts = _cells_of_pixels(h, w, size)
+    pixels = descending(np.asarray(change_map).ravel())
+    lengths = counts[pixels]
+    offsets = np.cumsum(lengths) - lengths
+    return cells[np.repeat(starts[pixels] - offsets, lengths) + np.arange(len(cells))]
 
 
 @dataclass(frozen=True)
@@ -136,7 +164,8 @@ def cell_levels(
         if not truth.accepted:
             rejected += 1
             continue
-        scores = resample(maps[i], truth.changed.shape[0]).ravel()
+        size = truth.changed.shape[0]
+        scores = resample(maps[i], size).ravel()
         kept = [tuple(m.ravel() for m in scored_cells(truth, c, s)) for c, s in variants]
         scored = []
         for v, (keep, positives) in enumerate(kept):
@@ -148,8 +177,9 @@ def cell_levels(
                 without[v] += 1
         if not scored:
             continue
-        ranked_cells = np.flatnonzero(np.logical_or.reduce([kept[v][0] for v in scored]))
-        order = ranked_cells[descending(scores[ranked_cells])]
+        ranked = np.logical_or.reduce([kept[v][0] for v in scored])
+        order = cells_descending(maps[i], size)
+        order = order[ranked[order]]
         for v in scored:
             keep, positives = kept[v]
             ranked = order[keep[order]]

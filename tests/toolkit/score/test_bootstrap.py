@@ -63,6 +63,49 @@ def test_paired_interval_contains_full_sample_ratio_of_identical_methods(b: int,
     )
 
 
+def _pooled_by_definition(
+    s: np.ndarray, y: np.ndarray, u: np.ndarray, ref: np.ndarray | None, seed: int, r: int
+) -> tuple[float, float, float]:
+    """The region ratio as defined: each resample's images pooled (an image drawn twice
+    twice) and ranked on their own, one resample at a time (the draws of paired_bootstrap)."""
+
+    def ratio(idx: np.ndarray) -> float:
+        keep = u[idx]
+        yy = y[idx][keep]
+        if not yy.any():
+            return float("nan")
+        den = yy.mean() if ref is None else average_precision(ref[idx][keep], yy)
+        return average_precision(s[idx][keep], yy) / den if den > 0 else float("nan")
+
+    value = ratio(np.arange(len(s)))
+    rng = np.random.default_rng(seed)
+    draws = np.array([ratio(rng.integers(0, len(s), len(s))) for _ in range(r)])
+    draws = draws[np.isfinite(draws)]
+    if len(draws) < 10:
+        return value, float("nan"), float("nan")
+    low, high = np.percentile(draws, [2.5, 97.5])
+    return value, float(low), float(high)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 10_000), b=st.integers(1, 9), m=st.integers(1, 6),
+    rate=st.floats(0.0, 0.6), with_reference=st.booleans(),
+)  # fmt: skip
+def test_pooled_ap_ratio_equals_its_definition(
+    seed: int, b: int, m: int, rate: float, with_reference: bool
+) -> None:
+    # Sorted once with each draw's image counts as weights, the interval is the one of
+    # ranking every resampled pool on its own (scores in tenths: many ties across images).
+    rng = np.random.default_rng(seed)
+    s = np.round(rng.random((b, m)), 1)
+    y = rng.random((b, m)) < rate
+    u = rng.random((b, m)) < 0.8
+    ref = np.round(rng.random((b, m)), 1) if with_reference else None
+    got = pooled_ap_ratio(s, y, ref, u, resamples=60, seed=seed).as_tuple()
+    np.testing.assert_allclose(got, _pooled_by_definition(s, y, u, ref, seed, 60), rtol=1e-12)
+
+
 def test_bad_arguments() -> None:
     with pytest.raises(ValueError):
         paired_bootstrap(lambda idx: 1.0, 0)

@@ -16,6 +16,7 @@ from toolkit.score.metrics import (
     cell_level,
     cell_levels,
     cell_pr_curve,
+    cells_descending,
     oracle_scores,
     random_scores,
     region_level,
@@ -139,10 +140,12 @@ def test_cell_pr_curve_area_equals_mean_ap_on_random_input(seed: int, images: in
 
 
 @settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 10_000), images=st.integers(1, 4))
-def test_cell_levels_equal_each_variant_scored_alone(seed: int, images: int) -> None:
+@given(seed=st.integers(0, 10_000), images=st.integers(1, 4), side=st.sampled_from([4, 3, 5, 12]))
+def test_cell_levels_equal_each_variant_scored_alone(seed: int, images: int, side: int) -> None:
     # One sort per image serves every (cells, side): each variant equals the reference
     # definition, the image's kept cells ranked on their own (both_aps of scores[keep]).
+    # Maps of 4 x 4 pixels under the 8 x 8 cells (each pixel 4 cells), 3 x 3 and 5 x 5
+    # (uneven shares) and 12 x 12 (finer than the cells: some pixels read by none).
     rng = np.random.default_rng(seed)
     truths = [
         truth(
@@ -152,20 +155,34 @@ def test_cell_levels_equal_each_variant_scored_alone(seed: int, images: int) -> 
         )
         for _ in range(images)
     ]
-    maps = rng.integers(0, 4, (images, 4, 4)).astype(float)  # many ties
+    maps = rng.integers(0, 4, (images, side, side)).astype(float)  # many ties
     variants = [(c, s) for c in ("all", "occupied") for s in ("all", "added", "removed")]
-    for (cells, side), got in zip(variants, cell_levels(maps, truths, variants)):
+    for (cells, which), got in zip(variants, cell_levels(maps, truths, variants), strict=True):
         expected = np.full(images, np.nan)
         for i, t in enumerate(truths):
-            keep, positives = scored_cells(t, cells, side)
+            keep, positives = scored_cells(t, cells, which)
             if positives[keep].any():
                 expected[i] = both_aps(resample(maps[i], 8)[keep], positives[keep])[0]
         np.testing.assert_array_equal(got.ap, expected)
         assert got.cells == cells
-        alone = cell_level(maps, truths, cells=cells, side=side)
+        alone = cell_level(maps, truths, cells=cells, side=which)
         np.testing.assert_array_equal(got.interp_ap, alone.interp_ap)
         np.testing.assert_array_equal(got.positive_rate, alone.positive_rate)
         assert got.images_without_change == alone.images_without_change
+
+
+def test_cells_descending_ranks_the_resampled_cells() -> None:
+    # A 2 x 2 map under 4 x 4 cells: each pixel's 4 cells in a block, the highest pixel first;
+    # under 3 x 3 cells pixel rows and columns 0, 1, 1 (floor((i + 0.5) * 2 / 3)), so the
+    # pixels hold 1, 2, 2 and 4 cells.
+    m = np.array([[1.0, 4.0], [3.0, 2.0]])
+    order = cells_descending(m, 4)
+    assert sorted(order.tolist()) == list(range(16))
+    ranked = resample(m, 4).ravel()[order]
+    np.testing.assert_array_equal(ranked, np.repeat([4.0, 3.0, 2.0, 1.0], 4))
+    assert set(order[:4].tolist()) == {2, 3, 6, 7}
+    np.testing.assert_array_equal(resample(m, 3).ravel()[cells_descending(m, 3)],
+                                  [4.0, 4.0, 3.0, 3.0, 2.0, 2.0, 2.0, 2.0, 1.0])  # fmt: skip
 
 
 # ----------------------------------------------------------------------------- region level
