@@ -12,6 +12,11 @@ order (``toolkit.score.metrics.cells_descending``). All must give identical APs;
 are the speed-ups. ``removed`` ranks every cell the live scan leaves empty (98% of them), so
 its sort dominates (a) and (b).
 
+Then the region level's bootstrap (``toolkit.score.bootstrap.pooled_ap_ratio``, two per
+scored map): 1000 resamples of the images, each pool of windows ranked on its own (the
+definition), vs the windows sorted once and each draw's images counted as weights; the
+intervals must agree to 1e-12.
+
     .venv/bin/python benchmarks/bench_scoring.py [--images 120] [--repeats 3]
 """
 
@@ -23,7 +28,8 @@ import time
 
 import numpy as np
 
-from toolkit.score.ap import both_aps, descending, ranked_aps
+from toolkit.score.ap import average_precision, both_aps, descending, ranked_aps
+from toolkit.score.bootstrap import pooled_ap_ratio
 from toolkit.score.metrics import ChangeSide, cell_levels, resample, scored_cells
 from toolkit.truth.cells import CellTruth
 
@@ -107,6 +113,48 @@ def main() -> None:
         + f" -> pixels once x{med['cells once'] / med['pixels once']:.2f} over cells once, "
         f"x{med['per side'] / med['pixels once']:.2f} over per side (identical APs)"
     )
+
+    region(args.images, args.repeats)
+
+
+def region_by_definition(
+    s: np.ndarray, y: np.ndarray, ref: np.ndarray, resamples: int, seed: int = 0
+) -> tuple[float, float, float]:
+    """The region ratio one resample at a time, each pool ranked on its own."""
+
+    def ratio(idx: np.ndarray) -> float:
+        yy = y[idx].ravel()
+        den = average_precision(ref[idx].ravel(), yy) if yy.any() else 0.0
+        return average_precision(s[idx].ravel(), yy) / den if den > 0 else float("nan")
+
+    rng = np.random.default_rng(seed)
+    draws = np.array([ratio(rng.integers(0, len(s), len(s))) for _ in range(resamples)])
+    low, high = np.percentile(draws[np.isfinite(draws)], [2.5, 97.5])
+    return ratio(np.arange(len(s))), float(low), float(high)
+
+
+def region(images: int, repeats: int, windows: int = 32) -> None:
+    """The region ratio's bootstrap on ``images`` x ``windows`` (the demo's 32) scores."""
+    rng = np.random.default_rng(1)
+    s, ref = rng.random((2, images, windows))
+    y = rng.random((images, windows)) < 0.1 + 0.3 * s  # a detector better than the reference
+    a = region_by_definition(s, y, ref, 1000)
+    b = pooled_ap_ratio(s, y, ref, resamples=1000).as_tuple()
+    if not np.allclose(a, b, rtol=1e-12, atol=0):
+        raise SystemExit(f"the sorted-once bootstrap changed the interval: {a} vs {b}")
+    times: dict[str, list[float]] = {"definition": [], "sorted once": []}
+    for _ in range(repeats):
+        for name, f in (
+            ("definition", lambda: region_by_definition(s, y, ref, 1000)),
+            ("sorted once", lambda: pooled_ap_ratio(s, y, ref, resamples=1000)),
+        ):
+            t0 = time.perf_counter()
+            f()
+            times[name].append(time.perf_counter() - t0)
+    slow, fast = (statistics.median(times[k]) for k in ("definition", "sorted once"))
+    print(f"region ratio, {images} images x {windows} windows, 1000 resamples, median of "
+          f"{repeats}: definition {slow:.3f} s, sorted once {fast:.3f} s -> x{slow / fast:.1f} "
+          f"(intervals equal to 1e-12)")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -81,8 +81,8 @@ class DemoConfig:
     realism_every: int = param(40, "realism table: every k-th scan of each session", ">= 1")
     detail_pairs: int = param(
         # the demo's 10-minute budget (seed 0, per pair on this machine, 2 vCPU): the paper
-        # preset ~19 s, the sweeps ~20 s, the registration truth ~10 s, map maintenance ~28 s;
-        # benchmarks/bench_change_detection.py and bench_update.py run every pair
+        # preset ~19 s, the sweeps ~20 s, the registration truth ~10 s, map maintenance ~28 s
+        # (benchmarks/bench_change_detection.py runs the paper preset on every pair)
         1, "the studies beside the diagnosis run on the first N pairs (0: every pair): the "
         "seeds' own settings (paper preset), the MS / TH / strategy sweeps, the registration "
         "truth and map maintenance; the diagnosis on the main truth, the learned evidence and "
