@@ -106,7 +106,8 @@ def _results_section(r: ReportInputs) -> Section:
             f"Change detection with masked queries (WFM, seed 001) against {against}. "
             "Every AP stands beside its positive rate, the AP of "
             "random scores; 'oracle' is direct height differencing after registration, "
-            "which needs the fine map the method avoids."
+            "which needs the fine map the method avoids (n/a on the pairs the registration "
+            "truth was not made for: the demo's --detail-pairs)."
         ],
         tables=[Table(RESULTS_HEADER, results_rows(r.metrics, truth), f"{truth} truth")],
     )
@@ -308,7 +309,8 @@ def _registration_section(r: ReportInputs) -> Section:
         text=[
             "Changed cells of the registration-based truth against the exact truth, pooled "
             "over the images whose registration passed the fitness check; chance: random "
-            "flags at the same rate. Then the diagnosis scored on the registration truth."
+            "flags at the same rate. Then the diagnosis scored on the registration truth. "
+            "Made for the demo's --detail-pairs only (its ICP costs ~10 s a pair here)."
         ],
         tables=[agreement, scored],
     )

@@ -104,7 +104,7 @@ def maintenance_section(
             "fine-tuned on a replay of its map data plus the selected images; the retrieval "
             "database gains their descriptors. 'recovered' is the share of all's gain "
             "(after minus before) that diagnosis reaches; gains are paired-bootstrap 95% "
-            "intervals over evaluation images.",
+            f"intervals over evaluation images. Pairs: {', '.join(results) or 'none'}.",
         ],
         tables=[Table(TABLE_HEADER, table_rows(results), "evaluation half of each new season")],
         figures=paths,
