@@ -12,7 +12,6 @@ point-level rates (live points back-projected to their cells) are :mod:`toolkit.
 
 from __future__ import annotations
 
-import functools
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -22,11 +21,11 @@ import numpy as np
 
 from toolkit.score.ap import (
     average_precision,
-    descending,
     interpolated_ap,
     precision_recall_curve,
     ranked_aps,
 )
+from toolkit.score.cell_ranking import cells_descending, resample
 from toolkit.truth.cells import CellTruth, change_magnitude
 
 if TYPE_CHECKING:
@@ -38,43 +37,6 @@ MaskMode = Literal["keep", "erase"]
 
 
 # ----------------------------------------------------------------------------- cell level
-def resample(change_map: np.ndarray, size: int) -> np.ndarray:
-    """Nearest resampling of ``[H, W]`` onto ``[size, size]`` over the same window: cell i
-    takes pixel ``floor((i + 0.5) * H / size)`` (the pixel under its centre)."""
-    h, w = change_map.shape
-    centre = np.arange(size) + 0.5
-    rows = np.floor(centre * h / size).astype(np.int64)
-    cols = np.floor(centre * w / size).astype(np.int64)
-    return np.asarray(change_map)[rows[:, None], cols[None, :]]
-
-
-@functools.lru_cache(maxsize=8)
-def _cells_of_pixels(h: int, w: int, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The cells of a ``[size, size]`` grid grouped by the ``[H, W]`` pixel :func:`resample`
-    reads for them: flat cell ids in pixel order, each pixel's first position and its count."""
-    centre = np.arange(size) + 0.5
-    rows = np.floor(centre * h / size).astype(np.int64)
-    cols = np.floor(centre * w / size).astype(np.int64)
-    pixel = (rows[:, None] * w + cols[None, :]).ravel()
-    cells = np.argsort(pixel, kind="stable")
-    counts = np.bincount(pixel, minlength=h * w)
-    starts = np.cumsum(counts) - counts
-    return cells, starts, counts
-
-
-def cells_descending(change_map: np.ndarray, size: int) -> np.ndarray:
-    """int ``[size * size]``: every flat cell of :func:`resample` ``(change_map, size)`` in
-    :func:`~toolkit.score.ap.descending` order of its score. The cells of one pixel share its
-    score, so sorting the ``H x W`` pixels once ranks the cells (4x fewer items at the
-    default 0.3 m cells under 0.6 m pixels); ties stay ties, which AP takes per block."""
-    h, w = change_map.shape
-    cells, starts, counts = _cells_of_pixels(h, w, size)
-    pixels = descending(np.asarray(change_map).ravel())
-    lengths = counts[pixels]
-    offsets = np.cumsum(lengths) - lengths
-    return cells[np.repeat(starts[pixels] - offsets, lengths) + np.arange(len(cells))]
-
-
 @dataclass(frozen=True)
 class CellScores:
     """Cell-level scores (seed 000): per image ``[B]`` (NaN where not scored) and means over

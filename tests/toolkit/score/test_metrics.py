@@ -11,12 +11,12 @@ from hypothesis.extra import numpy as hnp
 
 from tests.fixtures.truth import truth
 from toolkit.score.ap import average_precision, both_aps
+from toolkit.score.cell_ranking import cells_descending
 from toolkit.score.metrics import (
     agreement,
     cell_level,
     cell_levels,
     cell_pr_curve,
-    cells_descending,
     oracle_scores,
     random_scores,
     region_level,
