@@ -47,6 +47,7 @@ from toolkit.learn.training import TrainConfig
 from toolkit.score.bootstrap import format_interval, ratio_of_means
 from toolkit.score.metrics import cell_level
 from toolkit.sim import simulate
+from toolkit.truth.groundtruth import GroundTruthConfig
 
 log = logging.getLogger("bench_change_detection")
 
@@ -90,9 +91,13 @@ VARIANTS: dict[str, WFMConfig] = {
 PEER_VARIANTS = ("twin-features", "twin-features-alone", "twin-features-added")
 
 
-def prepare(work: Path, seed: int, size: str = "small") -> dict[str, Any]:
-    """World, stacks and per-pair localizers with the demo's settings (cached in ``work``)."""
+def prepare(
+    work: Path, seed: int, size: str = "small", pairs: tuple[str, ...] = ()
+) -> dict[str, Any]:
+    """World, stacks and per-pair localizers with the demo's settings (cached in ``work``);
+    ``pairs`` (MAP:LIVE) picks some of the demo's pairs (default: all)."""
     demo = DemoConfig(seed=seed, size=size, device="cpu")
+    demo = replace(demo, pairs=pairs) if pairs else demo
     data = work / "data"
     simulate(data, size, seed, progress=False)
     stacks = preprocess(data, progress=False)
@@ -143,6 +148,19 @@ def cached_answers(path: Path, inputs: EvidenceInputs, side: str) -> QueryResult
     return q
 
 
+def pair_truths(
+    folder: Path, stacks: Any, map_s: str, live_s: str, ids: np.ndarray,
+    truth: GroundTruthConfig | None,
+) -> list[Any]:  # fmt: skip
+    """The pair's exact truths, cached in its folder (a truth with unchanged kinds in a
+    folder of its own beside them, so neither overwrites the other)."""
+    truth = truth or GroundTruthConfig()
+    if truth.unchanged_kinds:
+        folder = folder / ("without-" + "-".join(truth.unchanged_kinds))
+    folder.mkdir(parents=True, exist_ok=True)
+    return truths_for(stacks, map_s, live_s, ids, "exact", truth, cache=folder, progress=False)
+
+
 def run_pair(
     work: Path,
     stacks: Any,
@@ -154,11 +172,12 @@ def run_pair(
     variants: dict[str, WFMConfig],
     dsl: bool = True,
     learned: tuple[str, ...] = (),
+    truth: GroundTruthConfig | None = None,
 ) -> dict[str, Any]:
     live, mstack = stacks.stacks[live_s], stacks.stacks[map_s]
     ids = live_indices(live, LiveConfig(every=every))
     folder = work / "pairs" / f"{map_s}_{live_s}"
-    truths = truths_for(stacks, map_s, live_s, ids, "exact", cache=folder, progress=False)
+    truths = pair_truths(folder, stacks, map_s, live_s, ids, truth)
     images = torch.from_numpy(live.float_images(ids))
     res = live.bev.resolution_m
     twins = stack_twins(images, live.poses[ids], mstack, TWINS, free=True)  # free: *-added
@@ -227,7 +246,7 @@ DEFAULT_MAPS: dict[tuple[str, str, str], np.ndarray] = {}
 
 def dufomap_rows(
     work: Path, stacks: Any, map_s: str, live_s: str, every: int, cfg: ProtocolConfig,
-    setting: str,
+    setting: str, truth: GroundTruthConfig | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """The ray-casting peer on the pair's live images (diagnosis.score.peers), beside the
     default evidence of each localizer when run_pair scored it."""
@@ -236,7 +255,7 @@ def dufomap_rows(
 
     ids = live_indices(stacks.stacks[live_s], LiveConfig(every=every))
     folder = work / "pairs" / f"{map_s}_{live_s}"
-    truths = truths_for(stacks, map_s, live_s, ids, "exact", cache=folder, progress=False)
+    truths = pair_truths(folder, stacks, map_s, live_s, ids, truth)
     refs = {n: m for (a, b, n), m in DEFAULT_MAPS.items() if (a, b) == (map_s, live_s)}
     det, fig = dufomap_pair(
         stacks, map_s, live_s, ids, truths, folder / f"dufomap-{setting}",
@@ -296,6 +315,9 @@ LEARNED: dict[str, dict[str, Any]] = {
     "learned-joint": CHANGE_NET_PRESETS["joint"],
     "learned-joint-1view": {**CHANGE_NET_PRESETS["joint"], "views": 1},
     "learned-joint-blind": {**CHANGE_NET_PRESETS["joint"], "visibility": False},
+    # a new crown instance each season is change in the truth, and the foliage nuisance
+    # (thinned or grown discs of vegetation) teaches the network to ignore just that
+    "learned-joint-no-foliage": {**CHANGE_NET_PRESETS["joint"], "season": {"patches": 0}},
 }
 
 #: learned evidence without the seen-through evidence (its default since issues 18/19): variant -> (the
@@ -430,16 +452,29 @@ def main() -> None:
     ap.add_argument("--peers", nargs="*", default=[], metavar="SETTING",
                     help="also DUFOMap at these diagnosis.change.dufomap.DUFOMAP_PRESETS "
                     "settings (e.g. default), beside the default evidence")  # fmt: skip
+    ap.add_argument("--pairs", nargs="+", default=[], metavar="MAP:LIVE",
+                    help="only these season pairs (default: the demo's)")  # fmt: skip
+    ap.add_argument("--no-multimap", action="store_true", help="skip multi-map diagnosis")
+    ap.add_argument("--unchanged-kinds", nargs="+", default=[], metavar="KIND",
+                    help="score against the exact truth with these simulator kinds unchanged "
+                    "(a diagnostic, e.g. crown; writes results-without-KIND.json)")  # fmt: skip
     args = ap.parse_args()
     if args.summary:
         print(summary_table(read_json(args.summary)))
         return
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(message)s")
     work = args.work or Path(f"runs/bench-change-detection/s{args.seed}")
-    prep = prepare(work, args.seed, args.size)
+    prep = prepare(work, args.seed, args.size, tuple(args.pairs))
     cfg = ProtocolConfig(resamples=args.resamples)
+    truth = GroundTruthConfig(unchanged_kinds=tuple(args.unchanged_kinds))
+    out = work / (
+        f"results-without-{'-'.join(truth.unchanged_kinds)}.json"
+        if truth.unchanged_kinds
+        else "results.json"
+    )
     results: dict[str, Any] = {
         "seed": args.seed,
+        "unchanged_kinds": list(truth.unchanged_kinds),
         "variants": {k: to_dict(VARIANTS[k]) for k in args.variants},
         "learned": {
             k: to_dict(from_dict(ChangeNetConfig, LEARNED[learned_net(k)[0]])) for k in args.learned
@@ -449,18 +484,21 @@ def main() -> None:
     for (map_s, live_s), locs in prep["localizers"].items():
         results[f"{map_s}->{live_s}"] = run_pair(
             work, prep["stacks"], map_s, live_s, locs, args.every, cfg, variants,
-            not args.no_dsl, tuple(args.learned),
+            not args.no_dsl, tuple(args.learned), truth,
         )  # fmt: skip
         for setting in args.peers:
             results[f"{map_s}->{live_s}"].setdefault("dufomap", {})[setting] = dufomap_rows(
-                work, prep["stacks"], map_s, live_s, args.every, cfg, setting
+                work, prep["stacks"], map_s, live_s, args.every, cfg, setting, truth
             )
-        write_json(work / "results.json", results)
-    results["multimap"] = multimap_record(prep["stacks"], prep["classifier"], prep["demo"], False)
-    print(f"multi-map vs truth: {results['multimap'].get('truth_scores')}")
-    write_json(work / "results.json", results)
+        write_json(out, results)
+    if not args.no_multimap:
+        results["multimap"] = multimap_record(
+            prep["stacks"], prep["classifier"], prep["demo"], False
+        )
+        print(f"multi-map vs truth: {results['multimap'].get('truth_scores')}")
+    write_json(out, results)
     print(summary_table(results))
-    print(f"-> {work / 'results.json'}")
+    print(f"-> {out}")
 
 
 if __name__ == "__main__":

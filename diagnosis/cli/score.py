@@ -31,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
         score_detection,
         truths_for,
     )
-    from toolkit.core.config import from_args
+    from toolkit.core.config import from_args, replace
     from toolkit.core.errors import ConfigError
     from toolkit.core.io import write_json
     from toolkit.core.runfolder import record_entry
@@ -71,13 +71,14 @@ def run(args: argparse.Namespace) -> int:
             live,
             detection.image_ids,
             "data",
-            config.truth,
+            replace(config.truth, unchanged_kinds=()),  # the data truth knows no kinds
             cache=args.detection,
             progress=not args.no_progress,
         )
     )
     scores = score_detection(detection, truths, stacks=stacks, oracle_truths=oracle, config=config)
-    out = args.out or args.detection / f"scores_{args.truth}.json"
+    without = "".join(f"-without-{k}" for k in config.truth.unchanged_kinds)
+    out = args.out or args.detection / f"scores_{args.truth}{without}.json"
     write_json(out, scores)
     record_entry(out.parent, out.name)  # a detection's own scores go when it is replaced
     print(render_scores(f"{map_session} -> {live} ({args.truth} truth)", scores))

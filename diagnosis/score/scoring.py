@@ -25,7 +25,7 @@ from typing import Any, Literal
 import numpy as np
 
 from diagnosis.change.detect import Detection
-from toolkit.core.config import check_fields, param, to_dict
+from toolkit.core.config import check_fields, key_dict, param
 from toolkit.core.errors import ConfigError
 from toolkit.core.io import atomic_path, read_json, write_json
 from toolkit.core.runfolder import record_entry
@@ -42,6 +42,7 @@ from toolkit.score.metrics import (
 from toolkit.score.points import point_level, truth_flag_rates
 from toolkit.truth.cells import CellTruth
 from toolkit.truth.exact import truth_exact
+from toolkit.truth.groundtruth import LATE_FIELDS as TRUTH_LATE_FIELDS
 from toolkit.truth.groundtruth import GroundTruthConfig, truth_from_data
 from toolkit.truth.pasted import is_pasted, point_changed, truths_pasted
 from toolkit.truth.registration import Registration
@@ -152,12 +153,17 @@ def truths_for(
         "map": map_session,
         "live": live_session,
         "scans": [int(i) for i in scan_idx],
-        "config": to_dict(config),
+        "config": key_dict(config, TRUTH_LATE_FIELDS),
         "bev": bev_record(live_stack.bev),
     }
     path = cache / f"truth_{kind}_{map_session}_{live_session}" if cache else None
     if path is not None and (cached := load_truths(path, key)) is not None:
         return cached
+    if config.unchanged_kinds and (kind == "data" or is_pasted(data)):
+        raise ConfigError(
+            f"{data}: unchanged_kinds {list(config.unchanged_kinds)} needs the exact truth of a "
+            "simulated world (object kinds); this is the truth from data or of pasted objects"
+        )
     live = open_session(fmt, data, live_session)
     if kind == "data":
         truths = truth_from_data(

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from toolkit.core.errors import ConfigError
 from toolkit.datasets.scan import Scan
 from toolkit.image.bev import BEVConfig
 from toolkit.image.stacks import level_points
@@ -58,8 +59,8 @@ def truth_exact(
     past = band_frame(level_points(map_points, live_scan.pose), bev)
     live_h, live_occ = height_grid(live, grid)
     map_h, map_occ = height_grid(past, grid)
-    live_changed = world_truth.is_changed(live_scan.labels, map_season, live_season)
-    map_changed = world_truth.is_changed(map_labels, map_season, live_season)
+    live_changed = _changed(world_truth, live_scan.labels, map_season, live_season, config)
+    map_changed = _changed(world_truth, map_labels, map_season, live_season, config)
     changed = cells_of(live, live_changed & in_band(live, grid), grid)
     changed |= cells_of(past, map_changed & in_band(past, grid), grid)
     everywhere = np.ones_like(changed)
@@ -67,3 +68,22 @@ def truth_exact(
         changed, (live_h, map_h), (live_occ, map_occ), (everywhere, everywhere),
         grid.resolution_m, scan_index, live_scan.stamp, pose,
     )  # fmt: skip
+
+
+def _changed(
+    world_truth: WorldTruth, labels: np.ndarray, map_season: str, live_season: str,
+    config: GroundTruthConfig,
+) -> np.ndarray:  # fmt: skip
+    """bool ``[N]``: the points of objects that differ between the seasons, those of
+    ``config.unchanged_kinds`` left out."""
+    changed = world_truth.is_changed(labels, map_season, live_season)
+    if config.unchanged_kinds:
+        from toolkit.sim.objects import KIND_NAMES
+
+        unknown = sorted(set(config.unchanged_kinds) - set(KIND_NAMES))
+        if unknown:
+            raise ConfigError(
+                f"unchanged_kinds {unknown} are not simulator kinds (choose from {KIND_NAMES})"
+            )
+        changed &= ~np.isin(world_truth.kinds(labels), config.unchanged_kinds)
+    return changed

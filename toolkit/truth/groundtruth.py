@@ -38,6 +38,10 @@ log = logging.getLogger(__name__)
 #: ICP from the prior, and cost half the truth's time).
 TRUTH_REGISTRATION = RegistrationConfig(global_below_fitness=0.3)
 
+#: :class:`GroundTruthConfig` fields added after truth caches were first written: left out of a
+#: cache's key at their defaults (:func:`toolkit.core.config.key_dict`), so caches stay valid
+LATE_FIELDS = ("unchanged_kinds",)
+
 
 @dataclass(frozen=True)
 class GroundTruthConfig:
@@ -70,6 +74,10 @@ class GroundTruthConfig:
     registration: RegistrationConfig = param(  # noqa: RUF009 (frozen, so sharing one is safe)
         TRUTH_REGISTRATION, "live-to-map registration (the dataset pose is the prior)"
     )
+    unchanged_kinds: tuple[str, ...] = param(
+        (), "exact truth: objects of these simulator kinds count as unchanged (a diagnostic, "
+        "e.g. crown: the tree crowns, a new instance each season)",
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         check_fields(self)

@@ -58,6 +58,32 @@ def test_a_truth_without_any_changed_cell_is_explained(
     assert not list(det.glob("scores_*.json"))
 
 
+def test_unchanged_kinds_are_refused_on_the_truth_from_data(
+    tiny_stacks: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    det = fake_detection(tmp_path / "det", tiny_stacks, live=NEW, map_session=MAP)
+    args = ("--truth", "data", "--truth-unchanged-kinds", "crown")
+    assert _score(det, tiny_stacks, *args) == 2
+    err = _one_line(capsys)
+    assert "unchanged_kinds ['crown']" in err and "exact truth of a simulated world" in err
+    assert not list(det.glob("scores_*.json"))
+
+
+def test_a_truth_without_crowns_scores_beside_the_full_one(
+    tiny_stacks: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from toolkit.core.io import read_json
+
+    det = fake_detection(tmp_path / "det", tiny_stacks, live=NEW, map_session=MAP)
+    assert _score(det, tiny_stacks, "--truth", "exact") == 0
+    assert _score(det, tiny_stacks, "--truth", "exact", "--truth-unchanged-kinds", "crown") == 0
+    full = read_json(det / "scores_exact.json")
+    without = read_json(det / "scores_exact-without-crown.json")  # beside it, not over it
+    # the winter map's crowns differ from spring's: fewer changed cells, the same images
+    assert without["cell"]["positive_rate"] < full["cell"]["positive_rate"]
+    assert without["cell"]["images_scored"] == full["cell"]["images_scored"] == 2
+
+
 def test_nothing_to_score_reasons() -> None:
     from diagnosis.score.scoring import nothing_to_score
 

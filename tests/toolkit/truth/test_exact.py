@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from toolkit.core.errors import ConfigError
 from toolkit.core.geometry import yaw_of
 from toolkit.datasets import open_session
 from toolkit.datasets.scan import Scan, Session
@@ -122,6 +123,46 @@ def test_exact_truth_of_the_map_season_is_pedestrians_only(sim_world: dict[str, 
     grid = truth_grid(sim_world["bev"], 0.3)
     dynamic = cells_of(live, wt.is_dynamic(scan.labels) & in_band(live, grid), grid)
     assert not (truth.changed & ~dynamic).any()
+
+
+def test_unchanged_kinds_drop_exactly_those_objects_from_the_truth(
+    sim_world: dict[str, Any],
+) -> None:
+    wt = sim_world["truth"]
+    season = "2012-08-04"
+    session = open_session("nclt", sim_world["root"], season)
+    stamps, poses = sim_world["poses"](season)
+    grid = truth_grid(sim_world["bev"], 0.3)
+    dropped = 0
+    for i in (10, 40, 70):
+        scan = session[i]
+        pose = poses[np.searchsorted(stamps, scan.stamp)]
+
+        def truth(cfg: GroundTruthConfig, scan: Scan = scan, pose: np.ndarray = pose) -> Any:
+            return truth_exact(scan, wt, sim_world["world"], wt.map_season, season,
+                               sim_world["bev"], cfg, true_pose=pose)  # fmt: skip
+
+        full = truth(GroundTruthConfig())
+        without = truth(GroundTruthConfig(unchanged_kinds=("crown",)))
+        assert not (without.changed & ~full.changed).any()  # only ever fewer changed cells
+        np.testing.assert_array_equal(without.live_occupied, full.live_occupied)
+        # a cell the truth loses holds no changed live point of another kind
+        live, labels = level_points(scan.points, scan.pose), np.asarray(scan.labels)
+        kinds = wt.kinds(labels)
+        other = wt.is_changed(labels, wt.map_season, season) & (kinds != "crown")
+        kept_live = cells_of(live, other & in_band(live, grid), grid)
+        assert not (kept_live & full.changed & ~without.changed).any()
+        dropped += int((full.changed & ~without.changed).sum())
+        # leaving out every kind that changes, on either side, leaves the pedestrians only
+        _, map_labels = sim_world["world"].raycast(wt.map_season, pose)
+        both = np.concatenate([labels, map_labels])
+        movers = {str(k) for k in wt.kinds(both)[wt.is_changed(both, wt.map_season, season)]}
+        rest = truth(GroundTruthConfig(unchanged_kinds=tuple(sorted(movers - {"pedestrian"}))))
+        dynamic = cells_of(live, wt.is_dynamic(labels) & in_band(live, grid), grid)
+        assert not (rest.changed & ~dynamic).any()
+    assert dropped > 0  # summer crowns differ from the winter map's: the diagnostic bites
+    with pytest.raises(ConfigError, match="not simulator kinds"):
+        truth(GroundTruthConfig(unchanged_kinds=("oak",)))
 
 
 def test_exact_truth_needs_labels(sim_world: dict[str, Any]) -> None:
