@@ -10,6 +10,8 @@ region AP, each over random and over the best no-localizer baseline with its pai
     python benchmarks/bench_change_detection.py --seed 2            # never looked at before
     python benchmarks/bench_change_detection.py --seed 2 --variants twin-features --no-dsl \
         --peers default                         # DUFOMap beside the default evidence (issue 18)
+    python benchmarks/bench_change_detection.py --seed 2 --variants twin-features --no-dsl \
+        --learned learned-joint --no-multimap --unchanged-kinds crown   # the truth without crowns
 """
 
 from __future__ import annotations
@@ -493,7 +495,7 @@ def main() -> None:
         write_json(out, results)
     if not args.no_multimap:
         results["multimap"] = multimap_record(
-            prep["stacks"], prep["classifier"], prep["demo"], False
+            prep["stacks"], prep["classifier"], prep["demo"], False, truth.unchanged_kinds
         )
         print(f"multi-map vs truth: {results['multimap'].get('truth_scores')}")
     write_json(out, results)

@@ -257,10 +257,12 @@ def sweeps(
 
 
 def multimap_record(
-    stacks: PreprocessResult, classifier: Path, config: DemoConfig, progress: bool
-) -> Record:
+    stacks: PreprocessResult, classifier: Path, config: DemoConfig, progress: bool,
+    unchanged_kinds: tuple[str, ...] = (),
+) -> Record:  # fmt: skip
     """One classifier per season queried with the map season's held-out traversal; on a
-    simulated world, scored against each map's exact change amount per place."""
+    simulated world, scored against each map's exact change amount per place (objects of
+    ``unchanged_kinds`` left out of it: a diagnostic)."""
     result = diagnose_maps(
         stacks, classifier, classifier.parent, finetune_epochs=config.finetune_epochs,
         device=config.device, progress=progress,
@@ -273,7 +275,12 @@ def multimap_record(
         from toolkit.sim import load_truth
 
         amounts = change_amounts(
-            load_truth(data), stacks.places, result.places, result.maps, result.query_session
+            load_truth(data),
+            stacks.places,
+            result.places,
+            result.maps,
+            result.query_session,
+            unchanged_kinds=unchanged_kinds,
         )
         record["truth_scores"] = score_against_truth(result, amounts)
     return record

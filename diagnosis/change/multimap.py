@@ -365,15 +365,19 @@ def change_amounts(
     maps: Sequence[str],
     query_season: str,
     band_m: tuple[float, float] = (0.5, 1.5),
+    unchanged_kinds: tuple[str, ...] = (),
 ) -> np.ndarray:
     """float ``[P, N]``: per place and map, the footprint [m^2] of the objects that differ
     between that map's season and the queries' season and reach into the height band the
     images keep (the change the map's localizer could be failing on), summed over the parts
-    whose centre lies in the place's cell."""
+    whose centre lies in the place's cell; objects of ``unchanged_kinds`` left out (a
+    diagnostic, as :class:`toolkit.truth.groundtruth.GroundTruthConfig` has it)."""
     out = np.zeros((len(place_ids), len(maps)))
     row_of = {int(p): k for k, p in enumerate(place_ids)}
     for j, season in enumerate(maps):
         for obj in world_truth.changed_ids(season, query_season):
+            if world_truth.objects[int(obj)].kind in unchanged_kinds:
+                continue
             parts = world_truth.objects[int(obj)].parts
             parts = parts[(parts["z1"] >= band_m[0]) & (parts["z0"] <= band_m[1])]
             if not len(parts):

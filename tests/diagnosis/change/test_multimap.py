@@ -80,6 +80,13 @@ def test_change_amounts_and_truth_scores(monkeypatch: pytest.MonkeyPatch) -> Non
     # object 1 (place 0) and 3 (above the band).
     amounts = change_amounts(truth, places, np.array([0, 1]), ["A", "B", "C"], "A")
     np.testing.assert_allclose(amounts, [[0.0, 8.0, 8.0], [0.0, 4.0, 0.0]])
+    # every object here is a car: leaving cars out leaves no change; crowns change nothing here
+    none = change_amounts(truth, places, np.array([0, 1]), ["A", "B", "C"], "A",
+                          unchanged_kinds=("car",))  # fmt: skip
+    np.testing.assert_array_equal(none, np.zeros((2, 3)))
+    same = change_amounts(truth, places, np.array([0, 1]), ["A", "B", "C"], "A",
+                          unchanged_kinds=("crown",))  # fmt: skip
+    np.testing.assert_array_equal(same, amounts)
     # an inconsistency that ranks B@0 and C@0 first finds the upper half exactly
     result = MultiMapResult(
         ["A", "B", "C"], np.array([0, 1]), np.zeros((1, 3), bool),
