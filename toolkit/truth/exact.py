@@ -10,7 +10,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from toolkit.core.errors import ConfigError
 from toolkit.datasets.scan import Scan
 from toolkit.image.bev import BEVConfig
 from toolkit.image.stacks import level_points
@@ -77,13 +76,6 @@ def _changed(
     """bool ``[N]``: the points of objects that differ between the seasons, those of
     ``config.unchanged_kinds`` left out."""
     changed = world_truth.is_changed(labels, map_season, live_season)
-    if config.unchanged_kinds:
-        from toolkit.sim.objects import KIND_NAMES
-
-        unknown = sorted(set(config.unchanged_kinds) - set(KIND_NAMES))
-        if unknown:
-            raise ConfigError(
-                f"unchanged_kinds {unknown} are not simulator kinds (choose from {KIND_NAMES})"
-            )
+    if config.unchanged_kinds:  # names checked by the config
         changed &= ~np.isin(world_truth.kinds(labels), config.unchanged_kinds)
     return changed

@@ -94,6 +94,13 @@ class GroundTruthConfig:
             )
         if self.k_nearest < 1 or not self.radius_m > 0:
             raise ConfigError("GroundTruthConfig needs k_nearest >= 1 and radius_m > 0")
+        from toolkit.sim.objects import KIND_NAMES
+
+        unknown = sorted(set(self.unchanged_kinds) - set(KIND_NAMES))
+        if unknown:
+            raise ConfigError(
+                f"unchanged_kinds {unknown} are not simulator kinds (choose from {KIND_NAMES})"
+            )
 
 
 # ----------------------------------------------------------------------------- from data

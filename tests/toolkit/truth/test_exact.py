@@ -161,8 +161,8 @@ def test_unchanged_kinds_drop_exactly_those_objects_from_the_truth(
         dynamic = cells_of(live, wt.is_dynamic(labels) & in_band(live, grid), grid)
         assert not (rest.changed & ~dynamic).any()
     assert dropped > 0  # summer crowns differ from the winter map's: the diagnostic bites
-    with pytest.raises(ConfigError, match="not simulator kinds"):
-        truth(GroundTruthConfig(unchanged_kinds=("oak",)))
+    with pytest.raises(ConfigError, match=r"\['oak'\] are not simulator kinds"):
+        GroundTruthConfig(unchanged_kinds=("oak",))
 
 
 def test_exact_truth_needs_labels(sim_world: dict[str, Any]) -> None:
