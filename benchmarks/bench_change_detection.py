@@ -42,6 +42,7 @@ from diagnosis.score.protocol import ProtocolConfig, baselines_for, render_proto
 from diagnosis.score.scoring import point_scores, truths_for
 from retrieval.train import train_descriptor
 from toolkit.core.config import from_dict, replace, to_dict
+from toolkit.core.errors import ConfigError
 from toolkit.core.io import read_json, write_json
 from toolkit.image.masks import check_mode, roi_layout
 from toolkit.image.preprocess import preprocess
@@ -466,9 +467,12 @@ def main() -> None:
         return
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(message)s")
     work = args.work or Path(f"runs/bench-change-detection/s{args.seed}")
+    try:  # a wrong kind is said before the world is built
+        truth = GroundTruthConfig(unchanged_kinds=tuple(args.unchanged_kinds))
+    except ConfigError as err:
+        ap.error(str(err))
     prep = prepare(work, args.seed, args.size, tuple(args.pairs))
     cfg = ProtocolConfig(resamples=args.resamples)
-    truth = GroundTruthConfig(unchanged_kinds=tuple(args.unchanged_kinds))
     out = work / (
         f"results-without-{'-'.join(truth.unchanged_kinds)}.json"
         if truth.unchanged_kinds
