@@ -307,7 +307,8 @@ def references(
 
 #: learned evidence (issue 19): variant -> the change network's settings (ablations: no
 #: cross-traversal pull, no pasted-change push, no seasonal nuisance, a head on the
-#: localizer's features); one network per map season (and per localizer for a head)
+#: localizer's features); one network on the world's map season (its 5 traversals) serves
+#: every pair (a head: one per localizer and pair)
 LEARNED: dict[str, dict[str, Any]] = {
     "learned": {},
     "learned-self-pairs": {"pairs": "self"},
@@ -451,7 +452,8 @@ def main() -> None:
     ap.add_argument("--no-dsl", action="store_true", help="skip the relevance-feedback table")
     ap.add_argument("--summary", type=Path, help="only print the table of this results.json")
     ap.add_argument("--learned", nargs="*", default=[], choices=sorted({*LEARNED, *LEARNED_FUSED}),
-                    help="also the learned evidence variants (issue 19), trained per map season")  # fmt: skip
+                    help="also the learned evidence variants (issue 19), trained on the "
+                    "world's map season")  # fmt: skip
     ap.add_argument("--peers", nargs="*", default=[], metavar="SETTING",
                     help="also DUFOMap at these diagnosis.change.dufomap.DUFOMAP_PRESETS "
                     "settings (e.g. default), beside the default evidence")  # fmt: skip
