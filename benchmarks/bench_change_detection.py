@@ -158,8 +158,7 @@ def pair_truths(
     """The pair's exact truths, cached in its folder (a truth with unchanged kinds in a
     folder of its own beside them, so neither overwrites the other)."""
     truth = truth or GroundTruthConfig()
-    if truth.unchanged_kinds:
-        folder = folder / ("without-" + "-".join(truth.unchanged_kinds))
+    folder = folder / truth.without if truth.without else folder
     folder.mkdir(parents=True, exist_ok=True)
     return truths_for(stacks, map_s, live_s, ids, "exact", truth, cache=folder, progress=False)
 
@@ -475,11 +474,7 @@ def main() -> None:
         ap.error(str(err))
     prep = prepare(work, args.seed, args.size, tuple(args.pairs))
     cfg = ProtocolConfig(resamples=args.resamples)
-    out = work / (
-        f"results-without-{'-'.join(truth.unchanged_kinds)}.json"
-        if truth.unchanged_kinds
-        else "results.json"
-    )
+    out = work / (f"results-{truth.without}.json" if truth.without else "results.json")
     results: dict[str, Any] = {
         "seed": args.seed,
         "unchanged_kinds": list(truth.unchanged_kinds),

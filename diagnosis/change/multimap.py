@@ -376,9 +376,10 @@ def change_amounts(
     row_of = {int(p): k for k, p in enumerate(place_ids)}
     for j, season in enumerate(maps):
         for obj in world_truth.changed_ids(season, query_season):
-            if world_truth.objects[int(obj)].kind in unchanged_kinds:
+            record = world_truth.objects[int(obj)]
+            if record.kind in unchanged_kinds:
                 continue
-            parts = world_truth.objects[int(obj)].parts
+            parts = record.parts
             parts = parts[(parts["z1"] >= band_m[0]) & (parts["z0"] <= band_m[1])]
             if not len(parts):
                 continue

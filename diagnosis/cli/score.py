@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
         )
     )
     scores = score_detection(detection, truths, stacks=stacks, oracle_truths=oracle, config=config)
-    without = "".join(f"-without-{k}" for k in config.truth.unchanged_kinds)
+    without = f"-{config.truth.without}" if config.truth.without else ""
     out = args.out or args.detection / f"scores_{args.truth}{without}.json"
     write_json(out, scores)
     record_entry(out.parent, out.name)  # a detection's own scores go when it is replaced

@@ -156,14 +156,14 @@ def truths_for(
         "config": key_dict(config, TRUTH_LATE_FIELDS),
         "bev": bev_record(live_stack.bev),
     }
-    path = cache / f"truth_{kind}_{map_session}_{live_session}" if cache else None
-    if path is not None and (cached := load_truths(path, key)) is not None:
-        return cached
     if config.unchanged_kinds and (kind == "data" or is_pasted(data)):
         raise ConfigError(
             f"{data}: unchanged_kinds {list(config.unchanged_kinds)} needs the exact truth of a "
             "simulated world (object kinds); this is the truth from data or of pasted objects"
         )
+    path = cache / f"truth_{kind}_{map_session}_{live_session}" if cache else None
+    if path is not None and (cached := load_truths(path, key)) is not None:
+        return cached
     live = open_session(fmt, data, live_session)
     if kind == "data":
         truths = truth_from_data(

@@ -139,9 +139,9 @@ def cell_levels(
                 without[v] += 1
         if not scored:
             continue
-        ranked = np.logical_or.reduce([kept[v][0] for v in scored])
+        wanted = np.logical_or.reduce([kept[v][0] for v in scored])  # any variant ranks it
         order = cells_descending(maps[i], size)
-        order = order[ranked[order]]
+        order = order[wanted[order]]
         for v in scored:
             keep, positives = kept[v]
             ranked = order[keep[order]]

@@ -102,6 +102,12 @@ class GroundTruthConfig:
                 f"unchanged_kinds {unknown} are not simulator kinds (choose from {KIND_NAMES})"
             )
 
+    @property
+    def without(self) -> str:
+        """``without-crown-bush`` for the kinds counted as unchanged, ``""`` for none: the
+        name outputs scored on such a truth carry, so they sit beside the full truth's."""
+        return "without-" + "-".join(self.unchanged_kinds) if self.unchanged_kinds else ""
+
 
 # ----------------------------------------------------------------------------- from data
 def nearest_map_scans(
