@@ -42,9 +42,9 @@ from typing import Any, Literal
 import numpy as np
 import torch
 import torch.nn.functional as F
-from torch import nn
 
 from diagnosis.evidence.bev_paste import BEVPasteConfig, object_crops, paste_bev_changes
+from diagnosis.evidence.change_net import ChangeNet, dihedral, joint_inputs
 from diagnosis.evidence.nuisance import NuisanceConfig, seasonal_nuisance
 from diagnosis.evidence.registry import feature_distance
 from diagnosis.evidence.twin import twin_candidates, warp_to_live
@@ -63,7 +63,8 @@ CHANGE_NET_KIND = "change-net"
 
 #: fields added after change networks were first trained: left out of the run key at their
 #: defaults, so networks trained before them still resume (toolkit.core.config.key_dict)
-LATE_FIELDS = ("compare", "visibility", "views", "jitter_m", "jitter_deg")
+LATE_FIELDS = ("compare", "visibility", "views", "jitter_m", "jitter_deg", "context",
+               "dihedral")  # fmt: skip
 WEIGHTS = "change.safetensors"
 
 
@@ -86,6 +87,7 @@ class ChangeNetConfig:
     )
     channels: int = param(16, "hidden channels (own: doubled after the first layer)", ">= 1")
     dim: int = param(16, "feature channels compared per cell", ">= 1")
+    context: int = param(0, "own: extra blocks dilated 4, 8, ...: the context a cell reads", ">= 0")
     pairs: Literal["cross", "self"] = param(
         "cross", "partner of an anchor: another traversal's image (cross) or itself (self)"
     )
@@ -104,6 +106,9 @@ class ChangeNetConfig:
     steps: int = param(150, "optimiser steps", ">= 1")
     batch: int = param(8, "pairs per step", ">= 1")
     lr: float = param(2e-3, "Adam learning rate", "> 0")
+    dihedral: bool = param(
+        False, "joint: each pair turned or mirrored at random; scored as the mean over all 8"
+    )
     donors: int = param(200, "map images objects are taken from", ">= 1")
     seed: int = param(0, "seed of the pairs, pastes, nuisance and weights", ">= 0")
     paste: BEVPasteConfig = field(default_factory=BEVPasteConfig)
@@ -113,6 +118,8 @@ class ChangeNetConfig:
         check_fields(self)
         if self.compare == "joint" and self.backbone != "own":
             raise ConfigError("a joint change network reads the BEV images: backbone own")
+        if self.dihedral and self.compare != "joint":
+            raise ConfigError("dihedral turns what a joint change network reads: compare joint")
         if self.compare == "features" and self.views != 1:
             raise ConfigError("a features change network compares one map view a pair: views 1")
 
@@ -132,75 +139,6 @@ def preset_config(name: str, **overrides: Any) -> ChangeNetConfig:
     from toolkit.core.config import from_dict
 
     return from_dict(ChangeNetConfig, {**CHANGE_NET_PRESETS[name], **overrides})
-
-
-def _block(a: int, b: int, **conv: Any) -> list[nn.Module]:
-    return [nn.Conv2d(a, b, 3, padding=conv.pop("padding", 1), **conv), nn.GroupNorm(4, b),
-            nn.ReLU(inplace=True)]  # fmt: skip
-
-
-class ChangeNet(nn.Module):
-    """Per-cell change features ``[B, dim, h, w]`` of BEV images ``[B, C, H, W]``."""
-
-    def __init__(self, config: ChangeNetConfig, in_channels: int) -> None:
-        super().__init__()
-        self.config = config
-        self.in_channels = in_channels
-        c, d = config.channels, config.dim
-        joint = config.compare == "joint"  # reads the live image and a twin stacked
-        reads = in_channels * (3 if joint else 1) + (2 if joint and config.visibility else 0)
-        if config.backbone == "own":  # stride 2 first: 1.2 m cells at the cpu preset
-            layers = [*_block(reads, c, stride=2), *_block(c, 2 * c),
-                      *_block(2 * c, 2 * c, padding=2, dilation=2)]  # fmt: skip
-            self.body = nn.Sequential(*layers, nn.Conv2d(2 * c, 1 if joint else d, 1))
-        else:
-            self.body = nn.Sequential(
-                nn.Conv2d(in_channels, c, 1), nn.GroupNorm(4, c), nn.ReLU(inplace=True),
-                *_block(c, c), nn.Conv2d(c, d, 1),
-            )  # fmt: skip
-
-    def inputs(self, images: torch.Tensor, localizer: Any = None) -> torch.Tensor:
-        """What the body reads: the images (own) or the localizer's features (head)."""
-        if self.config.backbone == "own":
-            return images
-        if not isinstance(localizer, FeatureLocalizer):
-            raise ConfigError("a head change network reads a localizer's feature maps: give one")
-        with torch.no_grad():
-            x = localizer.feature_maps(images)[self.config.level]
-        if x.shape[1] != self.in_channels:
-            raise ConfigError(
-                f"this change head was trained on {self.in_channels}-channel features; the "
-                f"localizer's level {self.config.level} has {x.shape[1]}: not its localizer"
-            )
-        return x
-
-    def forward(self, images: torch.Tensor, localizer: Any = None) -> torch.Tensor:
-        return self.body(self.inputs(images, localizer).float())
-
-    def joint_logits(self, inputs: torch.Tensor) -> torch.Tensor:
-        """``compare="joint"``: change logits ``[B, h, w]`` of :func:`joint_inputs`."""
-        return self.body(inputs)[:, 0]
-
-
-def joint_inputs(
-    live: torch.Tensor, views: torch.Tensor, free: tuple[torch.Tensor, torch.Tensor] | None,
-    valid: torch.Tensor | None = None,
-) -> torch.Tensor:  # fmt: skip
-    """What a joint change network reads, ``[B, 3C (+ 2), H, W]``: the live images ``[B, C, H,
-    W]``, the mean and the maximum of their map views ``[B, K, C, H, W]`` (in the live frames;
-    ``valid`` bool ``[B, K]``: the views there are, default all), and with ``free`` what the
-    live sensor saw free (bool ``[B, H, W]``) and the share of the views' own sensors that did
-    (bool ``[B, K, H, W]``). Summaries, so any number of views reads the same way."""
-    w = torch.ones(views.shape[:2]) if valid is None else valid.float()
-    n = w.sum(1).clamp_min(1)[:, None, None, None]
-    wv = w[:, :, None, None, None]
-    views = views.float()
-    parts = [live.float(), (views * wv).sum(1) / n, (views * wv).amax(1)]  # images are >= 0
-    if free is not None:
-        live_free, views_free = free
-        share = (views_free.float() * w[:, :, None, None]).sum(1, keepdim=True) / n
-        parts += [live_free[:, None].float(), share]
-    return torch.cat(parts, dim=1)
 
 
 def training_pairs(stack: ImageStack, config: ChangeNetConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -421,7 +359,11 @@ def _train(
         occupied = (x.a.amax(1) > 0) | (x.b.amax(dim=(1, 2)) > 0)
         if joint:
             inputs = joint_inputs(x.a, x.b, x.free, x.valid)
-            loss, stats = joint_loss(net.joint_logits(inputs), occupied, x.changed, x.ignore)
+            masks = (occupied, x.changed, x.ignore)
+            if config.dihedral:  # the BEV frame has no preferred heading: all eight serve
+                k = int(rng.integers(8))
+                inputs, masks = dihedral(inputs, k), tuple(dihedral(m, k) for m in masks)
+            loss, stats = joint_loss(net.joint_logits(inputs), *masks)
         else:
             loss, stats = change_loss(
                 net(x.a, localizer), net(x.b[:, 0], localizer), occupied, x.changed, x.ignore,
