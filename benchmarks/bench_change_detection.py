@@ -321,12 +321,9 @@ LEARNED: dict[str, dict[str, Any]] = {
     # a new crown instance each season is change in the truth, and the foliage nuisance
     # (thinned or grown discs of vegetation) teaches the network to ignore just that
     "learned-joint-no-foliage": {**CHANGE_NET_PRESETS["joint"], "season": {"patches": 0}},
-    # what limits it: the context a cell's score reads, the learning rate's schedule
-    "learned-joint-context": {**CHANGE_NET_PRESETS["joint"], "context": 2},
-    "learned-joint-dihedral": {**CHANGE_NET_PRESETS["joint"], "dihedral": True},
-    "learned-joint-context-dihedral": {
-        **CHANGE_NET_PRESETS["joint"], "context": 2, "dihedral": True
-    },
+    # the training seed alone (the noise floor of the ablations above)
+    "learned-joint-seed1": {**CHANGE_NET_PRESETS["joint"], "seed": 1},
+    "learned-joint-seed2": {**CHANGE_NET_PRESETS["joint"], "seed": 2},
 }
 
 #: learned evidence without the seen-through evidence (its default since issues 18/19): variant -> (the

@@ -35,8 +35,6 @@ class ChangeNet(nn.Module):
         if config.backbone == "own":  # stride 2 first: 1.2 m cells at the cpu preset
             layers = [*_block(reads, c, stride=2), *_block(c, 2 * c),
                       *_block(2 * c, 2 * c, padding=2, dilation=2)]  # fmt: skip
-            for i in range(config.context):
-                layers += _block(2 * c, 2 * c, padding=4 << i, dilation=4 << i)
             self.body = nn.Sequential(*layers, nn.Conv2d(2 * c, 1 if joint else d, 1))
         else:
             self.body = nn.Sequential(
@@ -63,22 +61,8 @@ class ChangeNet(nn.Module):
         return self.body(self.inputs(images, localizer).float())
 
     def joint_logits(self, inputs: torch.Tensor) -> torch.Tensor:
-        """``compare="joint"``: change logits ``[B, h, w]`` of :func:`joint_inputs`; with
-        ``dihedral`` and in eval mode, their mean over the square's eight symmetries."""
-        if not (self.config.dihedral and not self.training):
-            return self.body(inputs)[:, 0]
-        turned = (dihedral(self.body(dihedral(inputs, k)), k, inverse=True) for k in range(8))
-        return torch.stack(list(turned)).mean(0)[:, 0]
-
-
-def dihedral(x: torch.Tensor, k: int, inverse: bool = False) -> torch.Tensor:
-    """``x [..., H, W]`` (square) under the ``k``-th of the square's eight symmetries (mirrored
-    when ``k >= 4``, then ``k % 4`` quarter turns about the centre: the sensor's), or undone."""
-    turns, mirror = k % 4, k >= 4
-    if inverse:
-        x = torch.rot90(x, -turns, (-2, -1))
-        return x.flip(-1) if mirror else x
-    return torch.rot90(x.flip(-1) if mirror else x, turns, (-2, -1))
+        """``compare="joint"``: change logits ``[B, h, w]`` of :func:`joint_inputs`."""
+        return self.body(inputs)[:, 0]
 
 
 def joint_inputs(

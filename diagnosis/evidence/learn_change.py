@@ -44,7 +44,7 @@ import torch
 import torch.nn.functional as F
 
 from diagnosis.evidence.bev_paste import BEVPasteConfig, object_crops, paste_bev_changes
-from diagnosis.evidence.change_net import ChangeNet, dihedral, joint_inputs
+from diagnosis.evidence.change_net import ChangeNet, joint_inputs
 from diagnosis.evidence.nuisance import NuisanceConfig, seasonal_nuisance
 from diagnosis.evidence.registry import feature_distance
 from diagnosis.evidence.twin import twin_candidates, warp_to_live
@@ -63,8 +63,7 @@ CHANGE_NET_KIND = "change-net"
 
 #: fields added after change networks were first trained: left out of the run key at their
 #: defaults, so networks trained before them still resume (toolkit.core.config.key_dict)
-LATE_FIELDS = ("compare", "visibility", "views", "jitter_m", "jitter_deg", "context",
-               "dihedral")  # fmt: skip
+LATE_FIELDS = ("compare", "visibility", "views", "jitter_m", "jitter_deg")
 WEIGHTS = "change.safetensors"
 
 
@@ -87,7 +86,6 @@ class ChangeNetConfig:
     )
     channels: int = param(16, "hidden channels (own: doubled after the first layer)", ">= 1")
     dim: int = param(16, "feature channels compared per cell", ">= 1")
-    context: int = param(0, "own: extra blocks dilated 4, 8, ...: the context a cell reads", ">= 0")
     pairs: Literal["cross", "self"] = param(
         "cross", "partner of an anchor: another traversal's image (cross) or itself (self)"
     )
@@ -106,9 +104,6 @@ class ChangeNetConfig:
     steps: int = param(150, "optimiser steps", ">= 1")
     batch: int = param(8, "pairs per step", ">= 1")
     lr: float = param(2e-3, "Adam learning rate", "> 0")
-    dihedral: bool = param(
-        False, "joint: each pair turned or mirrored at random; scored as the mean over all 8"
-    )
     donors: int = param(200, "map images objects are taken from", ">= 1")
     seed: int = param(0, "seed of the pairs, pastes, nuisance and weights", ">= 0")
     paste: BEVPasteConfig = field(default_factory=BEVPasteConfig)
@@ -118,8 +113,6 @@ class ChangeNetConfig:
         check_fields(self)
         if self.compare == "joint" and self.backbone != "own":
             raise ConfigError("a joint change network reads the BEV images: backbone own")
-        if self.dihedral and self.compare != "joint":
-            raise ConfigError("dihedral turns what a joint change network reads: compare joint")
         if self.compare == "features" and self.views != 1:
             raise ConfigError("a features change network compares one map view a pair: views 1")
 
@@ -359,11 +352,7 @@ def _train(
         occupied = (x.a.amax(1) > 0) | (x.b.amax(dim=(1, 2)) > 0)
         if joint:
             inputs = joint_inputs(x.a, x.b, x.free, x.valid)
-            masks = (occupied, x.changed, x.ignore)
-            if config.dihedral:  # the BEV frame has no preferred heading: all eight serve
-                k = int(rng.integers(8))
-                inputs, masks = dihedral(inputs, k), tuple(dihedral(m, k) for m in masks)
-            loss, stats = joint_loss(net.joint_logits(inputs), *masks)
+            loss, stats = joint_loss(net.joint_logits(inputs), occupied, x.changed, x.ignore)
         else:
             loss, stats = change_loss(
                 net(x.a, localizer), net(x.b[:, 0], localizer), occupied, x.changed, x.ignore,

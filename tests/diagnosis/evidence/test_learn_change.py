@@ -5,10 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
-from diagnosis.evidence.change_net import dihedral
 from diagnosis.evidence.learn_change import (
     LATE_FIELDS,
     ChangeNet,
@@ -175,8 +172,6 @@ class TestJoint:
             ChangeNetConfig(compare="joint", backbone="head")
         with pytest.raises(ConfigError, match="views 1"):
             ChangeNetConfig(views=2)
-        with pytest.raises(ConfigError, match="compare joint"):
-            ChangeNetConfig(dihedral=True)
 
     def test_earlier_keys_unchanged(self) -> None:
         # a features network trained before the joint fields keeps its run key
@@ -217,33 +212,6 @@ def test_training_separates_pasted_changes(tiny_change_net: Path, map_stack) -> 
     torch.manual_seed(0)
     untrained = ChangeNet(trained.config, trained.in_channels).eval()
     assert gap(trained) > gap(untrained) and gap(trained) > 0
-
-
-@given(st.integers(0, 7), st.integers(1, 3), st.integers(1, 6))
-@settings(max_examples=40, deadline=None)
-def test_dihedral_symmetries_are_undone_and_distinct(k: int, b: int, side: int) -> None:
-    x = torch.arange(b * 2 * side * side, dtype=torch.float32).reshape(b, 2, side, side)
-    assert torch.equal(dihedral(dihedral(x, k), k, inverse=True), x)
-    sq = torch.arange(16.0).reshape(4, 4)  # no symmetry of its own: all eight images differ
-    assert len({tuple(dihedral(sq, j).flatten().tolist()) for j in range(8)}) == 8
-    # a quarter turn then a mirror is the mirror then three quarter turns (k = 7 after 4)
-    assert torch.equal(dihedral(sq, 5), torch.rot90(sq.flip(-1), 1, (-2, -1)))
-
-
-def test_a_dihedral_joint_net_scores_the_mean_over_eight_views() -> None:
-    torch.manual_seed(0)
-    cfg = ChangeNetConfig(compare="joint", views=2, dihedral=True, context=2)
-    net = ChangeNet(cfg, in_channels=3).eval()
-    assert sum(isinstance(m, torch.nn.Conv2d) for m in net.body) == 3 + 2 + 1  # 2 context blocks
-    x = torch.rand(2, 3 * 3 + 2, 16, 16)
-    with torch.no_grad():
-        mean = net.joint_logits(x)
-        each = [dihedral(net.body(dihedral(x, k)), k, inverse=True)[:, 0] for k in range(8)]
-        assert mean.shape == (2, 8, 8)
-        assert torch.allclose(mean, torch.stack(each).mean(0), atol=1e-6)
-        assert not torch.allclose(mean, each[0], atol=1e-4)  # not one view alone
-        net.train()  # training reads each pair once (turned at random by the loop)
-        assert torch.allclose(net.joint_logits(x), net.body(x)[:, 0], atol=1e-6)
 
 
 def test_head_needs_a_localizer(map_stack, tmp_path: Path) -> None:
