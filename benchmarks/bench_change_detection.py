@@ -35,6 +35,7 @@ from diagnosis.evidence.engine import QueryResults
 from diagnosis.evidence.learn_change import CHANGE_NET_PRESETS, ChangeNetConfig, train_change_net
 from diagnosis.evidence.registry import EvidenceConfig, EvidenceInputs, ask, gather_evidence
 from diagnosis.evidence.twin import stack_twins, twin_difference
+from diagnosis.evidence.visibility import live_seen_free
 from diagnosis.localizer.classifier import ClassifierConfig, ClassifierLocalizer, build_model
 from diagnosis.localizer.maps import classifier_for_session, index_for_session, load_localizer
 from diagnosis.localizer.train_classifier import train_classifier
@@ -88,10 +89,13 @@ VARIANTS: dict[str, WFMConfig] = {
     # + the added side (the twins' own sensors' free space where the live image is occupied;
     # weight chosen on seed 0 WI->SP among 0.5 / 1 / 2; not the default yet)
     "twin-features-added": WFMConfig(evidence=EvidenceConfig(seen_added=ADDED_WEIGHT)),
+    # + what nearby live scans saw free (a removed object hidden from one scan; issue 19)
+    "twin-features-live4": WFMConfig(evidence=EvidenceConfig(live_views=4)),
 }
 
 #: variants the DUFOMap peer rows are paired with besides the default evidence
-PEER_VARIANTS = ("twin-features", "twin-features-alone", "twin-features-added")
+PEER_VARIANTS = ("twin-features", "twin-features-alone", "twin-features-added",
+                 "twin-features-live4")  # fmt: skip
 
 
 def prepare(
@@ -198,6 +202,10 @@ def run_pair(
                 loc, images, torch.as_tensor(live.places[ids]), windows, mode, twins.views, res,
                 twin_free=twins.free,
             )  # fmt: skip
+            if wfm.evidence.live_views:
+                x.live_free = live_seen_free(
+                    live, ids, wfm.evidence.live_views, wfm.evidence.seen_reach_m
+                )
             if wfm.evidence.kind != "twin-features":
                 key = f"{name}_{wfm.mode}{wfm.mask_side}_{wfm.windows}_{wfm.seed}"
                 x.answers = {
@@ -230,6 +238,9 @@ def run_pair(
                 loc, images, torch.as_tensor(live.places[ids]), windows, "keep", twins.views, res,
                 twin_free=twins.free,
             )  # fmt: skip
+            views = max(learned_net(v)[1].get("live_views", 0) for v in learned)
+            if views:  # one live_views setting among the learned variants
+                x.live_free = live_seen_free(live, ids, views, EvidenceConfig().seen_reach_m)
             refs["default"] = DEFAULT_MAPS.get((map_s, live_s, name), np.zeros(0))
             train_on = stacks.stacks[stacks.map_session]
             out[name].update(learned_rows(work, map_s, name, train_on, x, truths, base, cfg,
@@ -332,6 +343,7 @@ LEARNED_FUSED: dict[str, tuple[str, dict[str, Any]]] = {
     "learned-alone": ("learned", {"seen_through": 0.0}),
     "learned-added": ("learned", {"seen_added": ADDED_WEIGHT}),  # + the added side
     "learned-joint-alone": ("learned-joint", {"seen_through": 0.0}),
+    "learned-joint-live4": ("learned-joint", {"live_views": 4}),  # + nearby live scans' free
 }
 
 

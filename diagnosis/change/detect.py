@@ -29,8 +29,9 @@ from diagnosis.change.dufomap import DufomapConfig
 from diagnosis.change.fusion import query_values
 from diagnosis.change.wfm import ChangeMaps, WFMConfig, check_image_size, detect_wfm
 from diagnosis.evidence.engine import localize
-from diagnosis.evidence.registry import reads_twin_free
+from diagnosis.evidence.registry import EvidenceConfig, reads_twin_free
 from diagnosis.evidence.twin import stack_twins
+from diagnosis.evidence.visibility import live_seen_free
 from diagnosis.localizer.protocol import Localizer
 from toolkit.core.config import check_fields, param, to_dict
 from toolkit.core.errors import ConfigError
@@ -303,6 +304,14 @@ def _twin_images(
     return twins.views, map_stack.bev.resolution_m, twins.free
 
 
+def _live_free(stack: ImageStack, ids: np.ndarray, evidence: EvidenceConfig) -> torch.Tensor | None:
+    """What the live images ``ids`` and their session's nearby scans saw free, when the
+    evidence reads it (``live_views`` with the seen-through evidence on); else None."""
+    if evidence.live_views == 0 or evidence.seen_through == 0 or stack.bev is None:
+        return None
+    return live_seen_free(stack, ids, evidence.live_views, evidence.seen_reach_m)
+
+
 def _detect(
     localizer: Localizer,
     stack: ImageStack,
@@ -332,6 +341,7 @@ def _detect(
             wfm = detect_wfm(
                 localizer, images_all[sel], targets[sel], config.wfm, ids[sel],
                 twins=twins, resolution_m=res, twin_free=free,
+                live_free=_live_free(stack, ids[sel], config.wfm.evidence),
             )  # fmt: skip
             parts.append(wfm)
         local = (
@@ -351,7 +361,7 @@ def _detect(
         )  # fmt: skip
         result = run_dsl(
             localizer, images_all, targets, config.dsl, twins=twins, resolution_m=res,
-            twin_free=free,
+            twin_free=free, live_free=_live_free(stack, ids, config.dsl.evidence),
         )  # fmt: skip
         q = result.queries
         arrays = {

@@ -229,6 +229,7 @@ def run_dsl(
     twins: torch.Tensor | None = None,
     resolution_m: float = 1.0,
     twin_free: torch.Tensor | None = None,
+    live_free: torch.Tensor | None = None,
 ) -> DSLResult:
     """Relevance-feedback diagnosis of live images ``[N, C, H, W]`` with places ``[N]``.
 
@@ -237,7 +238,8 @@ def run_dsl(
     not depend on when it is asked, so replaying gives exactly the maps and query counts of a
     live run; budget curves over many strategies use it to pay for the queries once.
     ``twins``: the map twins ``[N, C, H, W]`` for twin evidence (:mod:`diagnosis.evidence.registry`);
-    ``twin_free``: their own free space ``[N, K, H, W]`` (``Twins.free``, read by ``seen_added``).
+    ``twin_free``: their own free space ``[N, K, H, W]`` (``Twins.free``, read by ``seen_added``);
+    ``live_free``: the live sensors' ``[N, H, W]`` (read by ``live_views``).
     """
     config = config or DSLConfig()
     n, _, h, w = images.shape
@@ -259,6 +261,7 @@ def run_dsl(
             localizer, images[sel], targets_t[sel], win, "keep",
             None if twins is None else twins[sel], resolution_m, answers=known,
             twin_free=None if twin_free is None else twin_free[sel],
+            live_free=None if live_free is None else live_free[sel],
         )  # fmt: skip
         return gather_evidence(inputs, kind, config.fusion)
 

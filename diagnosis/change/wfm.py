@@ -153,13 +153,15 @@ def detect_wfm(
     twins: torch.Tensor | None = None,
     resolution_m: float = 1.0,
     twin_free: torch.Tensor | None = None,
+    live_free: torch.Tensor | None = None,
 ) -> ChangeMaps:
     """WFM change maps for live images ``[B, C, H, W]`` with ground-truth places ``[B]``.
 
     ``twins``: the map twins ``[B, K, C, H, W]`` (:func:`diagnosis.evidence.twin.map_twins`), needed by the
     twin evidence kinds; ``resolution_m``: the images' pixel size (feature tolerance);
     ``twin_free``: the twins' own free space ``[B, K, H, W]`` (``Twins.free``), read by a
-    ``seen_added`` weight above 0.
+    ``seen_added`` weight above 0; ``live_free``: what the live sensors saw free ``[B, H, W]``
+    (:func:`diagnosis.evidence.visibility.live_seen_free`), read by ``live_views`` above 0.
     """
     config = config or WFMConfig()
     b, _, h, w = images.shape
@@ -170,7 +172,7 @@ def detect_wfm(
     t = torch.as_tensor(np.asarray(targets.cpu() if isinstance(targets, torch.Tensor) else targets))
     inputs = EvidenceInputs(
         localizer, images, t, windows, mode, twins, resolution_m, config.chunk_size,
-        twin_free=twin_free,
+        twin_free=twin_free, live_free=live_free,
     )  # fmt: skip
     ev = gather_evidence(inputs, config.evidence, config.fusion)
     queries = ev.queries if ev.queries is not None else QueryResults.unasked(windows, mode)

@@ -106,6 +106,13 @@ class EvidenceConfig:
         "(an added object; 0 = off; the twins' free space is ray cast only when above 0)",
         ">= 0",
     )
+    live_views: int = param(
+        0,
+        "twin-features, learned, with seen_through: also what this many nearby scans of the "
+        "live session saw free, warped into each live frame (a removed object hidden from one "
+        "scan is seen through from another; diagnosis.evidence.visibility.live_seen_free)",
+        ">= 0",
+    )
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -133,10 +140,12 @@ def unread_settings(config: EvidenceConfig) -> dict[str, str]:
         for name in ("level", "tolerance_m"):
             unread[f"evidence.{name}"] = "evidence kind twin-features"
     if kind not in ("twin-features", "learned"):
-        for name in ("region", "twins", "seen_through", "seen_reach_m", "seen_added"):
+        for name in ("region", "twins", "seen_through", "seen_reach_m", "seen_added",
+                     "live_views"):  # fmt: skip
             unread[f"evidence.{name}"] = "evidence kinds twin-features, learned"
     elif config.seen_through == 0:
-        unread["evidence.seen_reach_m"] = "a --*-evidence-seen-through above 0"
+        for name in ("seen_reach_m", "live_views"):
+            unread[f"evidence.{name}"] = "a --*-evidence-seen-through above 0"
     if kind != "learned":
         unread["evidence.model"] = "evidence kind learned"
     return unread
@@ -160,6 +169,7 @@ class EvidenceInputs:
     chunk_size: int = 256
     answers: dict[str, QueryResults] | None = None  # "live" / "twin", with PDVs: replayed
     twin_free: torch.Tensor | None = None  # bool [B, K, H, W]: Twins.free (seen_added)
+    live_free: torch.Tensor | None = None  # bool [B, H, W]: live_seen_free (live_views)
 
 
 @dataclass
@@ -341,7 +351,15 @@ def twin_scores(x: EvidenceInputs, config: EvidenceConfig, d: torch.Tensor) -> E
     if config.seen_through > 0:  # what the live sensor saw through where the map stood
         from diagnosis.evidence.visibility import fuse_seen_through, removed_evidence
 
-        removed = removed_evidence(x.images, views, x.resolution_m, reach_m=config.seen_reach_m)
+        if config.live_views > 0 and x.live_free is None:
+            raise ValueError(
+                f"evidence live_views {config.live_views} reads the live session's nearby "
+                "scans' free space: give EvidenceInputs.live_free (live_seen_free)"
+            )
+        free = x.live_free if config.live_views > 0 else None
+        removed = removed_evidence(
+            x.images, views, x.resolution_m, reach_m=config.seen_reach_m, free=free
+        )
         maps = fuse_seen_through(maps, removed, config.seen_through)
     if config.seen_added > 0:  # live-occupied where the map's own sensors saw through
         from diagnosis.evidence.visibility import added_evidence, fuse_seen_through

@@ -48,6 +48,8 @@ __all__ = [
 #: margin; margins 0.3 / 0.6 / 1.2 m 0.103 / 0.108 / 0.105 at 1440 sectors)
 SECTORS = 1440
 MARGIN_M = 0.6
+#: live_seen_free: the nearby live scans read, at least this far apart [m], within this [m]
+LIVE_SPACING_M, LIVE_MAX_M = 3.0, 20.0
 
 
 def _polar(h: int, w: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -156,6 +158,39 @@ def stack_twins_free(
     return torch.stack(out, 1)
 
 
+def live_seen_free(
+    live_stack: ImageStack, ids: np.ndarray, count: int, reach_m: float = 0.0,
+    spacing_m: float = LIVE_SPACING_M, max_m: float = LIVE_MAX_M,
+) -> torch.Tensor:  # fmt: skip
+    """bool ``[B, H, W]``: what the live images ``ids`` of ``live_stack`` saw free, or up to
+    ``count`` other scans of the session near each (within ``max_m``, each ``spacing_m`` or
+    more from the image and from one another, nearest first) saw free where the image itself
+    is not occupied, warped into its frame: a removed object one scan did not see past is seen
+    through from another, as a map cleaner integrating the session's scans sees it."""
+    if live_stack.bev is None:
+        raise ValueError(f"{live_stack.path}: not a BEV stack; its images have no free space")
+    ids = np.asarray(ids, dtype=np.int64)
+    res, poses = live_stack.bev.resolution_m, np.asarray(live_stack.poses)
+    xy = poses[:, :2, 3]
+    images = torch.from_numpy(live_stack.float_images(ids))
+    free = seen_free(images, res, reach_m=reach_m)
+    hit = images.amax(1) > 0  # what this scan saw occupied is not free, whatever another saw
+    for b, i in enumerate(ids.tolist()):
+        picked = [i]
+        d = np.linalg.norm(xy - xy[i], axis=1)
+        for j in np.argsort(d, kind="stable").tolist():
+            if d[j] > max_m or len(picked) > count:
+                break
+            if np.linalg.norm(xy[picked] - xy[j], axis=1).min() >= spacing_m:
+                picked.append(j)
+        near = np.asarray(picked[1:], dtype=np.int64)
+        if len(near):
+            raw = torch.from_numpy(live_stack.float_images(near))
+            to = np.repeat(poses[i][None], len(near), axis=0)
+            free[b] |= twin_seen_free(raw, poses[near], to, res, reach_m=reach_m).any(0) & ~hit[b]
+    return free
+
+
 def added_evidence(images: torch.Tensor, twin_free: torch.Tensor) -> torch.Tensor:
     """float32 ``[B, H, W]`` in ``[0, 1]``: where the live images ``[B, C, H, W]`` are
     occupied, the share of the map twins whose own sensor saw the pixel free (``twin_free``
@@ -172,13 +207,18 @@ def removed_evidence(
     sectors: int = SECTORS,
     margin_m: float = MARGIN_M,
     reach_m: float = 0.0,
+    free: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """float32 ``[B, H, W]`` in ``[0, 1]``: where the live images ``[B, C, H, W]`` saw free
-    space, the share of the map twins ``[B, K, C, H, W]`` (warped into the live frame) that
-    show the pixel occupied; 0 elsewhere."""
+    space (or ``free`` bool ``[B, H, W]`` says the live sensors did: :func:`live_seen_free`),
+    the share of the map twins ``[B, K, C, H, W]`` (warped into the live frame) that show the
+    pixel occupied; 0 elsewhere."""
     if twins.ndim != 5 or twins.shape[:1] + twins.shape[2:] != images.shape:
         raise ValueError(f"twins {list(twins.shape)} do not match images {list(images.shape)}")
-    free = seen_free(images, resolution_m, sectors, margin_m, reach_m)
+    if free is None:
+        free = seen_free(images, resolution_m, sectors, margin_m, reach_m)
+    elif free.shape != images.shape[:1] + images.shape[2:]:
+        raise ValueError(f"live free space {list(free.shape)} does not match images")
     share = (twins.amax(2) > 0).float().mean(1)
     return (share * free).float()
 

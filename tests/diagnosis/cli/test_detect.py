@@ -27,6 +27,22 @@ def test_detect_writes_maps(detection: Path) -> None:
     assert det.meta["map_session"] == "2012-01-22" and det.meta["live_session"] == LIVE
 
 
+def test_detect_reads_nearby_live_scans_free_space(
+    stacks: Path, classifier: Path, detection: Path, tmp_path: Path
+) -> None:
+    # --wfm-evidence-live-views: the removed evidence also where the live session's nearby
+    # scans saw through; the same images and windows, never less evidence, somewhere more
+    rc = main(
+        ["-q", "detect", str(stacks), "--live", LIVE, "--checkpoint", str(classifier),
+         "--out", str(tmp_path), "--live-every", "10", "--wfm-windows", "8", "--device", "cpu",
+         "--no-progress", "--wfm-evidence-live-views", "4"]
+    )  # fmt: skip
+    assert rc == 0
+    wide, base = Detection.load(tmp_path), Detection.load(detection)
+    assert np.array_equal(wide.image_ids, base.image_ids)
+    assert (wide.maps >= base.maps - 1e-5).all() and (wide.maps > base.maps + 1e-3).any()
+
+
 def test_detect_dsl(stacks: Path, classifier: Path, tmp_path: Path) -> None:
     rc = main(
         ["-q", "detect", str(stacks), "--live", LIVE, "--checkpoint", str(classifier),

@@ -272,6 +272,17 @@ def test_seen_through_finds_removed_objects_on_the_tiny_world(tiny_stacks: Path)
     alone = cell_level(maps[4.0].numpy(), truths, cells="occupied", side="added")
     fused = cell_level(wired.numpy(), truths, cells="occupied", side="added")
     assert fused.mean_ap > alone.mean_ap > fused.mean_positive_rate
+    # nearby live scans' free space (live_views): refused without it; it only adds evidence
+    from diagnosis.evidence.visibility import live_seen_free
+
+    more = EvidenceConfig(seen_through=4.0, seen_reach_m=40.0, live_views=4)
+    with pytest.raises(ValueError, match="live_free"):
+        gather_evidence(x, more, FusionConfig())
+    x.live_free = live_seen_free(live, ids, 4, 40.0)
+    wider = gather_evidence(x, more, FusionConfig()).maps
+    assert bool((wider >= maps[4.0] - 1e-6).all()) and bool((wider > maps[4.0] + 1e-3).any())
+    assert torch.equal(gather_evidence(x, EvidenceConfig(seen_through=4.0, seen_reach_m=40.0),
+                                       FusionConfig()).maps, maps[4.0])  # fmt: skip
 
 
 def test_a_reach_without_a_seen_through_weight_is_refused_as_unread() -> None:
@@ -290,3 +301,55 @@ def test_a_reach_without_a_seen_through_weight_is_refused_as_unread() -> None:
     )
     failure = unused_settings(WFMConfig(evidence=EvidenceConfig(kind="failure")))
     assert {"evidence.seen_through", "evidence.seen_reach_m"} <= set(failure)
+
+
+def _scan_stack(tmp_path: Path, scans: list[tuple[float, torch.Tensor]]):
+    """A live stack of ``(x [m], image [1, 1, N, N])`` scans, the sensor moved along x."""
+    from tests.synthetic import write_stack
+    from toolkit.image.bev import BEVConfig
+
+    poses = np.repeat(np.eye(4)[None], len(scans), axis=0)
+    poses[:, 0, 3] = [x for x, _ in scans]
+    images = (torch.cat([im for _, im in scans]) * 255).round().numpy().astype(np.uint8)
+    n = len(scans)
+    return write_stack(
+        tmp_path / "live", images, poses, np.zeros(n, np.int64), np.zeros(n, np.int64),
+        bev=BEVConfig(size=N, resolution_m=RES),
+    )  # fmt: skip
+
+
+def test_a_box_hidden_from_one_scan_is_seen_through_from_the_next(tmp_path: Path) -> None:
+    from diagnosis.evidence.visibility import live_seen_free
+
+    here = image(WALL, NEAR, (20, 22, 40, 42))  # NEAR hides BOX's place; a post at (20, 40)
+    # 6 m (10 px) on, the wall is 10 rows nearer and NEAR behind the sensor: BOX's place in
+    # view and free; the post is gone (it moved): still not free where this scan saw it
+    ahead = image((14, 16, 16, 48), (34, 36, 26, 38))
+    close = image((6, 8, 16, 48))  # 1.2 m on: nearer than the 3 m spacing, never read
+    twin = image(WALL, BOX)
+    alone = _scan_stack(tmp_path / "a", [(0.0, here), (1.2, close)])
+    both = _scan_stack(tmp_path / "b", [(0.0, here), (1.2, close), (6.0, ahead)])
+    own = seen_free(here, RES)
+    assert torch.equal(live_seen_free(both, np.array([0]), 0), own)  # no scan but its own
+    assert torch.equal(live_seen_free(alone, np.array([0]), 4), own)  # the close one skipped
+    free = live_seen_free(both, np.array([0]), 4)
+    assert bool((free & own).eq(own).all())  # only more free space
+    assert bool(free[0][BOX_CELLS].all()) and not own[0][BOX_CELLS].any()
+    assert not free[0, 20:22, 40:42].any()  # what this scan saw occupied stays not free
+    assert removed_evidence(here, twin[:, None], RES).sum() == 0
+    flags = removed_evidence(here, twin[:, None], RES, free=free)[0]
+    assert bool((flags[BOX_CELLS] == 1).all()) and flags.sum() == 12
+    with pytest.raises(ValueError, match="live free space"):
+        removed_evidence(here, twin[:, None], RES, free=free[0])
+
+
+def test_live_views_need_the_live_free_space_and_a_seen_through_weight() -> None:
+    from diagnosis.change.wfm import WFMConfig, unused_settings
+    from diagnosis.evidence.registry import EvidenceConfig
+
+    off = EvidenceConfig(seen_through=0.0, live_views=4)
+    assert "evidence.live_views" in unused_settings(WFMConfig(evidence=off))
+    assert "evidence.live_views" not in unused_settings(
+        WFMConfig(evidence=EvidenceConfig(live_views=4))
+    )
+    assert EvidenceConfig().live_views == 0  # opt-in
