@@ -59,6 +59,7 @@ from diagnosis.evidence.baselines import baseline_maps
 from diagnosis.evidence.learn_change import ChangeNetConfig, preset_config, train_change_net
 from diagnosis.evidence.registry import EvidenceConfig, EvidenceInputs, gather_evidence
 from diagnosis.evidence.twin import stack_twins, twin_difference
+from diagnosis.evidence.visibility import live_seen_free
 from diagnosis.localizer.classifier import ClassifierConfig, ClassifierLocalizer, build_model
 from diagnosis.localizer.maps import load_localizer
 from diagnosis.localizer.train_classifier import train_classifier
@@ -92,9 +93,14 @@ SETS: dict[str, tuple[str, str, str, list[int], list[int]]] = {
 }
 METHODS = (
     "default (sim)", "untrained", "learned (sim)", "learned (own map)", "learned joint (own map)",
-    "learned (untrained)", "twin pixels", "dufomap",
+    "learned (untrained)", "default (sim) + live views", "learned (own map) + live views",
+    "twin pixels", "dufomap",
 )  # fmt: skip
-LEARNED = ("learned (sim)", "learned (own map)", "learned joint (own map)", "learned (untrained)")
+#: rows put over DUFOMap beside the default (the learned evidence and the live-view rows)
+OVER_DUFOMAP = ("learned (sim)", "learned (own map)", "learned joint (own map)", "learned (untrained)",
+           "default (sim) + live views", "learned (own map) + live views")  # fmt: skip
+#: the seen-through evidence also reads what this many other live scans saw free (opt-in)
+LIVE_VIEWS = 4
 TWINS = 3  # map views compared (the map halves hold 3-6 scans)
 #: the peer at its ``fine`` preset (0.2 m voxels) integrating every scan: its default (every
 #: 12th, chosen on the simulator's 10 Hz sessions) integrates only the first of these 3-6 scan
@@ -229,6 +235,10 @@ def run_trial(
         ("learned (own map)", sim, replace(learned, model=str(own_net))),
         ("learned joint (own map)", sim, replace(learned, model=str(own_joint))),
         *((m, sim, replace(learned, model=str(p))) for m, p in nets.items()),
+        # + what the trial's other live scans saw free (the removed side; opt-in)
+        ("default (sim) + live views", sim, replace(evidence, live_views=LIVE_VIEWS)),
+        ("learned (own map) + live views", sim,
+         replace(learned, model=str(own_net), live_views=LIVE_VIEWS)),
     ]  # fmt: skip
     for method, loc, ev_cfg in runs:
         t0 = time.perf_counter()
@@ -236,6 +246,8 @@ def run_trial(
             loc, images, torch.zeros(len(ids), dtype=torch.long), windows, "keep", twins.views,
             live.bev.resolution_m, twin_free=twins.free,
         )  # fmt: skip
+        if ev_cfg.live_views:
+            x.live_free = live_seen_free(live, ids, ev_cfg.live_views, ev_cfg.seen_reach_m)
         ev = gather_evidence(x, ev_cfg, wfm.fusion)
         maps[method], values[method] = ev.maps.numpy(), ev.values.numpy()
         seconds[method] = (time.perf_counter() - t0) / len(ids)
@@ -297,7 +309,7 @@ def score_set(trials: list[dict[str, Any]], cfg: ProtocolConfig) -> dict[str, An
     ).to_dict()
     out["learned_over_dufomap"] = {
         m: ratio_of_means(aps[m], aps["dufomap"], resamples=cfg.resamples, seed=cfg.seed).to_dict()
-        for m in LEARNED
+        for m in OVER_DUFOMAP
     }
     out["own_over_untrained_net"] = ratio_of_means(
         aps["learned (own map)"], aps["learned (untrained)"], resamples=cfg.resamples, seed=cfg.seed
