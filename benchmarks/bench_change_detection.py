@@ -231,16 +231,20 @@ def run_pair(
                     f"{p['static_flagged']:.3f} (flagging {p['flagged_fraction']:.3f})"
                 )
         refs: dict[str, np.ndarray] = {}
-        out[name]["references"] = references(loc, x, truths, base, windows, cfg, refs)
+        views = max([learned_net(v)[1].get("live_views", 0) for v in learned], default=0)
+        # one live_views setting among the learned variants; the untrained reference with it too
+        live_free = (
+            live_seen_free(live, ids, views, EvidenceConfig().seen_reach_m) if views else None
+        )
+        out[name]["references"] = references(
+            loc, x, truths, base, windows, cfg, refs, (views, live_free)
+        )
         if learned:
             windows = wfm_windows(WFMConfig(), ids, h, w)
             x = EvidenceInputs(
                 loc, images, torch.as_tensor(live.places[ids]), windows, "keep", twins.views, res,
-                twin_free=twins.free,
+                twin_free=twins.free, live_free=live_free,
             )  # fmt: skip
-            views = max(learned_net(v)[1].get("live_views", 0) for v in learned)
-            if views:  # one live_views setting among the learned variants
-                x.live_free = live_seen_free(live, ids, views, EvidenceConfig().seen_reach_m)
             refs["default"] = DEFAULT_MAPS.get((map_s, live_s, name), np.zeros(0))
             train_on = stacks.stacks[stacks.map_session]
             out[name].update(learned_rows(work, map_s, name, train_on, x, truths, base, cfg,
@@ -284,10 +288,12 @@ def dufomap_rows(
 def references(
     loc: Any, x: EvidenceInputs, truths: list, base: Any, windows: torch.Tensor,
     cfg: ProtocolConfig, keep: dict[str, np.ndarray] | None = None,
+    live: tuple[int, torch.Tensor | None] = (0, None),
 ) -> dict[str, Any]:  # fmt: skip
     """What the localizer's training adds: the twins compared as raw pixels (no localizer), and
     through an untrained network of the classifier's architecture (random weights, seed 0),
-    both over the default evidence's map views."""
+    both over the default evidence's map views; with ``live`` (``live_views``, the free space
+    of :func:`live_seen_free`) the untrained network with it too."""
     assert x.twins is not None
     k = EvidenceConfig().twins  # the same map views as the default evidence
     raw = torch.stack([twin_difference(x.images, x.twins[:, j]) for j in range(k)]).amin(0)
@@ -301,11 +307,14 @@ def references(
         twin_free=x.twin_free,
     )  # fmt: skip
     ev = gather_evidence(y, wfm.evidence, wfm.fusion)
+    rows = [("twin pixels", raw, region_means(raw, windows, "keep")),
+            ("untrained features", ev.maps, ev.values)]  # fmt: skip
+    if live[0]:
+        y.live_free = live[1]
+        wide = gather_evidence(y, replace(wfm.evidence, live_views=live[0]), wfm.fusion)
+        rows.append(("untrained features + live views", wide.maps, wide.values))
     out = {}
-    for name, maps, values in (
-        ("twin pixels", raw, region_means(raw, windows, "keep")),
-        ("untrained features", ev.maps, ev.values),
-    ):
+    for name, maps, values in rows:
         out[name] = score_maps(
             maps.numpy(), truths, base, values=values.numpy(), windows=windows.numpy(), config=cfg
         )
