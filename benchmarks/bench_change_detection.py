@@ -91,11 +91,14 @@ VARIANTS: dict[str, WFMConfig] = {
     "twin-features-added": WFMConfig(evidence=EvidenceConfig(seen_added=ADDED_WEIGHT)),
     # + what nearby live scans saw free (a removed object hidden from one scan; issue 19)
     "twin-features-live4": WFMConfig(evidence=EvidenceConfig(live_views=4)),
+    "twin-features-added-live4": WFMConfig(
+        evidence=EvidenceConfig(seen_added=ADDED_WEIGHT, live_views=4)
+    ),  # both opt-in sides at once
 }
 
 #: variants the DUFOMap peer rows are paired with besides the default evidence
 PEER_VARIANTS = ("twin-features", "twin-features-alone", "twin-features-added",
-                 "twin-features-live4")  # fmt: skip
+                 "twin-features-live4", "twin-features-added-live4")  # fmt: skip
 
 
 def prepare(
