@@ -17,6 +17,7 @@ region AP, each over random and over the best no-localizer baseline with its pai
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
 import time
 from pathlib import Path
@@ -190,6 +191,8 @@ def run_pair(
     images = torch.from_numpy(live.float_images(ids))
     res = live.bev.resolution_m
     twins = stack_twins(images, live.poses[ids], mstack, TWINS, free=True)  # free: *-added
+    # what the live images and their nearby live scans saw free: once per setting, any localizer
+    live_free = functools.cache(lambda views, reach_m: live_seen_free(live, ids, views, reach_m))
     base = baselines_for(baseline_maps(images), truths)
     h, w = images.shape[-2:]
     out: dict[str, Any] = {
@@ -206,9 +209,7 @@ def run_pair(
                 twin_free=twins.free,
             )  # fmt: skip
             if wfm.evidence.live_views:
-                x.live_free = live_seen_free(
-                    live, ids, wfm.evidence.live_views, wfm.evidence.seen_reach_m
-                )
+                x.live_free = live_free(wfm.evidence.live_views, wfm.evidence.seen_reach_m)
             if wfm.evidence.kind != "twin-features":
                 key = f"{name}_{wfm.mode}{wfm.mask_side}_{wfm.windows}_{wfm.seed}"
                 x.answers = {
@@ -236,17 +237,15 @@ def run_pair(
         refs: dict[str, np.ndarray] = {}
         views = max([learned_net(v)[1].get("live_views", 0) for v in learned], default=0)
         # one live_views setting among the learned variants; the untrained reference with it too
-        live_free = (
-            live_seen_free(live, ids, views, EvidenceConfig().seen_reach_m) if views else None
-        )
+        free = live_free(views, EvidenceConfig().seen_reach_m) if views else None
         out[name]["references"] = references(
-            loc, x, truths, base, windows, cfg, refs, (views, live_free)
+            loc, x, truths, base, windows, cfg, refs, (views, free)
         )
         if learned:
             windows = wfm_windows(WFMConfig(), ids, h, w)
             x = EvidenceInputs(
                 loc, images, torch.as_tensor(live.places[ids]), windows, "keep", twins.views, res,
-                twin_free=twins.free, live_free=live_free,
+                twin_free=twins.free, live_free=free,
             )  # fmt: skip
             refs["default"] = DEFAULT_MAPS.get((map_s, live_s, name), np.zeros(0))
             train_on = stacks.stacks[stacks.map_session]
