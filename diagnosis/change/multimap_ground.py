@@ -14,13 +14,13 @@ pixel difference (:func:`diagnosis.evidence.twin.twin_difference`, a reference t
 localizer). :func:`ground_scores` works on arrays; :func:`ground_evidence` computes one map's
 evidence maps; :func:`ground_diagnosis` gives the place x map :class:`MultiMapResult`.
 
-Measured against :func:`~diagnosis.change.multimap.score_against_truth` (positive rate 0.50;
-the bar is 0.75), ``twin-features`` through each map's own classifier, ``union`` over
-occupied pixels: AP 0.685 on seed 0 (where it was picked), 0.681 on seed 2, beside 0.47 /
-0.62 for the same evidence's whole-image mean. The reduction is not what limits it: the
-truth's own pixels as evidence score 0.98. The evidence is: it finds the changed cars
-(their pixels' evidence 2.5-3.7x the unchanged pixels') but not the changed tree crowns,
-half the truth's area (no higher than unchanged).
+Measured by ``benchmarks/bench_multimap.py`` (positive rate 0.50; the bar is 0.75), the
+default evidence through each map's own classifier, ``union`` over occupied pixels: AP 0.688
+on seed 0 (where the reduction was picked), 0.682 on seed 2; but the area of the place's
+occupied ground alone scores 0.691 / 0.602: the table mostly ranks places by how much stands
+on them. The reduction is not what limits it (the truth's own pixels as evidence score 0.98);
+the evidence finds the changed cars (2.5-3.7x the unchanged pixels') but not the changed tree
+crowns, half the truth's area.
 """
 
 from __future__ import annotations
@@ -164,6 +164,7 @@ def ground_evidence(
     evidence: EvidenceConfig | None,
     localizer: Localizer | None = None,
     config: GroundConfig | None = None,
+    live_free: torch.Tensor | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """One map's per-pixel evidence against the query ``images`` (float ``[Q, C, H, W]`` at
     ``poses`` ``[Q, 4, 4]``): ``(evidence float32 [Q, H, W], occupied bool [Q, H, W])``,
@@ -171,7 +172,9 @@ def ground_evidence(
 
     ``evidence``: a registry kind, through ``localizer`` (the map's own, for the kinds that ask
     one), against the map's own twins; ``None``: the raw twin pixel difference, the smallest
-    over the twins (what one view of the map explains is no change)."""
+    over the twins (what one view of the map explains is no change). ``live_free`` (bool
+    ``[Q, H, W]``, :func:`~diagnosis.evidence.visibility.live_seen_free`) for the kinds that
+    read the live session's nearby scans (``live_views``)."""
     from diagnosis.change.fusion import FusionConfig
     from diagnosis.evidence.registry import EvidenceInputs, gather_evidence
     from diagnosis.evidence.twin import stack_twins, twin_difference
@@ -195,6 +198,7 @@ def ground_evidence(
             x = EvidenceInputs(
                 localizer, live, torch.zeros(len(live), dtype=torch.long), whole, "keep",  # type: ignore[arg-type]
                 view.views, map_stack.bev.resolution_m, twin_free=view.free,
+                live_free=None if live_free is None else live_free[at : at + config.chunk],
             )  # fmt: skip
             maps.append(gather_evidence(x, evidence, FusionConfig()).maps)
         occupied.append((live.amax(1) > 0) | (view.views.amax(dim=(1, 2)) > 0))
@@ -238,17 +242,54 @@ def ground_table(
     return MultiMapResult(names, places, consistent, table, counts, flagged, query_set)
 
 
-def ground_diagnosis(
+@dataclass
+class GroundMaps:
+    """Every map's per-pixel evidence against one query set, with where each pixel lies.
+
+    Attributes:
+        evidence: map session -> ``(evidence float32 [Q, H, W], occupied bool [Q, H, W])``
+            (:func:`ground_evidence`).
+        pixel_place: int64 ``[Q, H, W]`` each pixel's place (:func:`pixel_places`).
+        squares: int64 ``[Q, H, W]`` each pixel's world square (:func:`pixel_squares`).
+        targets: int64 ``[Q]`` the queries' true places.
+        resolution_m: the pixel size.
+        query_set: the queries' name (e.g. ``"2012-01-22 held-out"``).
+    """
+
+    evidence: dict[str, tuple[np.ndarray, np.ndarray]]
+    pixel_place: np.ndarray
+    squares: np.ndarray
+    targets: np.ndarray
+    resolution_m: float
+    query_set: str
+
+    def table(
+        self,
+        ground: GroundConfig | None = None,
+        config: MultiMapConfig | None = None,
+        evidence: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+    ) -> MultiMapResult:
+        """The place x map result (:func:`ground_table`) of these maps, or of other per-map
+        ``evidence`` on the same pixels (a baseline's)."""
+        return ground_table(
+            self.evidence if evidence is None else evidence, self.pixel_place, self.targets,
+            self.resolution_m, ground, config, self.query_set, self.squares,
+        )  # fmt: skip
+
+
+def ground_maps(
     stacks: PreprocessResult,
     evidence: Mapping[str, tuple[EvidenceConfig | None, Localizer | None]],
     *,
     query: str | None = None,
     ground: GroundConfig | None = None,
-    config: MultiMapConfig | None = None,
-) -> MultiMapResult:
-    """Mutual diagnosis of the maps ``evidence`` names (map session -> its evidence kind and
-    localizer, :func:`ground_evidence`), queried with the held-out traversal of the stacks' map
-    session (or ``query``), scored on each place's own ground (module docstring)."""
+) -> GroundMaps:
+    """The evidence maps of the maps ``evidence`` names (map session -> its evidence kind and
+    localizer, :func:`ground_evidence`) against the held-out traversal of the stacks' map
+    session (or ``query``); the kinds with ``live_views`` read the query session's nearby
+    scans (:func:`~diagnosis.evidence.visibility.live_seen_free`)."""
+    from diagnosis.evidence.visibility import live_seen_free
+
     ground = ground or GroundConfig()
     unknown = sorted(set(evidence) - set(stacks.stacks))
     if unknown:
@@ -261,12 +302,31 @@ def ground_diagnosis(
     bev = held.stack.bev
     if bev is None:
         raise ValueError(f"{held.stack.path}: not a BEV stack; its pixels have no ground")
-    maps = {
-        name: ground_evidence(images, poses, stacks.stacks[name], kind, loc, ground)
-        for name, (kind, loc) in evidence.items()
-    }
+    free: dict[tuple[int, float], torch.Tensor] = {}  # one cast per (views, reach)
+    maps = {}
+    for name, (kind, loc) in evidence.items():
+        live = None
+        if kind is not None and kind.live_views > 0 and kind.seen_through > 0:
+            key = (kind.live_views, kind.seen_reach_m)
+            if key not in free:
+                free[key] = live_seen_free(held.stack, held.indices, *key)
+            live = free[key]
+        maps[name] = ground_evidence(images, poses, stacks.stacks[name], kind, loc, ground, live)
     size, res = images.shape[-1], bev.resolution_m
-    labels = pixel_places(poses, stacks.places, size, res)
-    squares = pixel_squares(poses, size, res) if ground.reduce == "union" else None
-    targets = held.stack.places[held.indices]
-    return ground_table(maps, labels, targets, res, ground, config, held.name, squares)
+    return GroundMaps(
+        maps, pixel_places(poses, stacks.places, size, res), pixel_squares(poses, size, res),
+        held.stack.places[held.indices], res, held.name,
+    )  # fmt: skip
+
+
+def ground_diagnosis(
+    stacks: PreprocessResult,
+    evidence: Mapping[str, tuple[EvidenceConfig | None, Localizer | None]],
+    *,
+    query: str | None = None,
+    ground: GroundConfig | None = None,
+    config: MultiMapConfig | None = None,
+) -> MultiMapResult:
+    """Mutual diagnosis of the maps ``evidence`` names (:func:`ground_maps`), scored on each
+    place's own ground (module docstring)."""
+    return ground_maps(stacks, evidence, query=query, ground=ground).table(ground, config)

@@ -155,3 +155,50 @@ def test_ground_diagnosis_on_the_tiny_world(tiny_stacks: Path) -> None:
     assert out.consistent.shape == (out.counts.sum(), 3)
     with pytest.raises(ConfigError, match="no session"):
         ground_diagnosis(stacks, {"nowhere": (None, None), maps[0]: (None, None)})
+
+
+def test_ground_maps_read_the_query_sessions_nearby_scans(
+    tiny_stacks: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Evidence with live_views through an untrained network: the nearby scans' free space is
+    cast once for every map of one setting, only ever adds removed evidence (somewhere more),
+    and the table of other per-map evidence on the same pixels is ground_table's."""
+    import torch
+
+    import diagnosis.evidence.visibility as visibility
+    from diagnosis.change.multimap_ground import ground_maps
+    from diagnosis.evidence.registry import EvidenceConfig
+    from diagnosis.localizer.classifier import ClassifierConfig, ClassifierLocalizer, build_model
+    from toolkit.image.preprocess import open_stacks
+
+    stacks = open_stacks(tiny_stacks)
+    names = list(stacks.stacks)[:3]
+    shape = stacks.stacks[names[0]].float_images(np.array([0])).shape[1:]
+    torch.manual_seed(0)
+    net = build_model(ClassifierConfig(), shape[0], len(stacks.places))
+    loc = ClassifierLocalizer(net, stacks.places, tuple(shape))
+    casts = []
+    real = visibility.live_seen_free
+    monkeypatch.setattr(
+        visibility, "live_seen_free", lambda *a, **k: casts.append(a[2:]) or real(*a, **k)
+    )
+    ground = GroundConfig(twins=2)
+    plain = ground_maps(stacks, {m: (EvidenceConfig(), loc) for m in names}, ground=ground)
+    live = EvidenceConfig(live_views=2)
+    wide = ground_maps(stacks, {m: (live, loc) for m in names}, ground=ground)
+    assert casts == [(2, live.seen_reach_m)]  # once for the three maps
+    assert plain.query_set == wide.query_set and np.array_equal(plain.squares, wide.squares)
+    for m in names:
+        (a, occ_a), (b, occ_b) = plain.evidence[m], wide.evidence[m]
+        assert np.array_equal(occ_a, occ_b)
+        assert (b >= a - 1e-5).all()
+    assert any((wide.evidence[m][0] > plain.evidence[m][0] + 1e-3).any() for m in names)
+    occupied = {m: (o.astype(np.float32), o) for m, (_, o) in plain.evidence.items()}
+    table = plain.table(evidence=occupied)
+    direct = ground_table(
+        occupied, plain.pixel_place, plain.targets, plain.resolution_m, squares=plain.squares,
+        query_set=plain.query_set,
+    )  # fmt: skip
+    assert np.array_equal(table.inconsistency, direct.inconsistency)
+    cell_m2 = stacks.places.config.cell_m**2
+    assert (table.inconsistency > 0).any() and (table.inconsistency <= cell_m2 + 1e-6).all()
