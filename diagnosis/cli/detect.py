@@ -61,9 +61,10 @@ def add_preset_argument(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument(
         "--preset", choices=sorted(WFM_PRESETS), default=None,
-        help="WFM settings to start from: default (what measured best: the localizer's features "
-        "against the map twin) or paper (seed 001 literally); --wfm-* flags override it "
-        "(default: default)",
+        help="WFM settings to start from: default (the localizer's features against the map "
+        "twins, with what the live sensor saw through), full-visibility (the default with the "
+        "twins' own free space and 4 nearby live scans' too: measured best, slower) or paper "
+        "(seed 001 literally); --wfm-* flags override it (default: default)",
     )  # fmt: skip
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +42,30 @@ def test_detect_reads_nearby_live_scans_free_space(
     wide, base = Detection.load(tmp_path), Detection.load(detection)
     assert np.array_equal(wide.image_ids, base.image_ids)
     assert (wide.maps >= base.maps - 1e-5).all() and (wide.maps > base.maps + 1e-3).any()
+
+
+def test_full_visibility_preset_adds_both_seen_through_sides(
+    stacks: Path, classifier: Path, detection: Path, tmp_path: Path
+) -> None:
+    # the preset is the default with the added side (weight 1) and 4 nearby live scans; run
+    # end to end it casts both free spaces: never less evidence than the default, somewhere more
+    args = _command_parser("detect").parse_args(
+        [*REQUIRED["detect"], "--preset", "full-visibility"]
+    )
+    config = config_from_args(args)
+    assert config.wfm == wfm_preset("full-visibility")
+    assert (config.wfm.evidence.seen_added, config.wfm.evidence.live_views) == (1.0, 4)
+    rest = replace(config.wfm.evidence, seen_added=0.0, live_views=0)
+    assert rest == DetectConfig().wfm.evidence
+    rc = main(
+        ["-q", "detect", str(stacks), "--live", LIVE, "--checkpoint", str(classifier),
+         "--out", str(tmp_path), "--live-every", "10", "--wfm-windows", "8", "--device", "cpu",
+         "--no-progress", "--preset", "full-visibility"]
+    )  # fmt: skip
+    assert rc == 0
+    full, base = Detection.load(tmp_path), Detection.load(detection)
+    assert np.array_equal(full.image_ids, base.image_ids)
+    assert (full.maps >= base.maps - 1e-5).all() and (full.maps > base.maps + 1e-3).any()
 
 
 def test_detect_dsl(stacks: Path, classifier: Path, tmp_path: Path) -> None:
