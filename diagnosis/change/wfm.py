@@ -112,7 +112,7 @@ class ChangeMaps:
 #: it: erased windows of MS = 100 px at 256 px (50 at 128), ranks fused by ``1 / sum(1 / r)``,
 #: the entropy bonus at 1 nat, the live failure as the evidence. ``full-visibility``: the
 #: default with both opt-in sides of the seen-through evidence, the added side (the twins' own
-#: sensors' free space, weight 1) and 4 nearby live scans' free space: cell mAP 1.11-1.16x the
+#: sensors' free space, weight 1) and 4 nearby live scans' free space: cell mAP 1.09-1.16x the
 #: default on held-out seeds 2 and 3 with both localizers, removed objects above DUFOMap's;
 #: not the default, as every caller must then pass both free spaces (``detect`` casts them).
 WFM_PRESETS: dict[str, dict[str, object]] = {
