@@ -28,15 +28,19 @@ def test_detect_writes_maps(detection: Path) -> None:
     assert det.meta["map_session"] == "2012-01-22" and det.meta["live_session"] == LIVE
 
 
-def test_detect_reads_nearby_live_scans_free_space(
-    stacks: Path, classifier: Path, detection: Path, tmp_path: Path
+@pytest.mark.parametrize(
+    "extra", [["--wfm-evidence-live-views", "4"], ["--preset", "full-visibility"]]
+)
+def test_seen_through_options_only_add_evidence(
+    extra: list[str], stacks: Path, classifier: Path, detection: Path, tmp_path: Path
 ) -> None:
     # --wfm-evidence-live-views: the removed evidence also where the live session's nearby
-    # scans saw through; the same images and windows, never less evidence, somewhere more
+    # scans saw through; --preset full-visibility: that and the added side (the twins' own
+    # free space). The same images and windows, never less evidence, somewhere more
     rc = main(
         ["-q", "detect", str(stacks), "--live", LIVE, "--checkpoint", str(classifier),
          "--out", str(tmp_path), "--live-every", "10", "--wfm-windows", "8", "--device", "cpu",
-         "--no-progress", "--wfm-evidence-live-views", "4"]
+         "--no-progress", *extra]
     )  # fmt: skip
     assert rc == 0
     wide, base = Detection.load(tmp_path), Detection.load(detection)
@@ -44,11 +48,7 @@ def test_detect_reads_nearby_live_scans_free_space(
     assert (wide.maps >= base.maps - 1e-5).all() and (wide.maps > base.maps + 1e-3).any()
 
 
-def test_full_visibility_preset_adds_both_seen_through_sides(
-    stacks: Path, classifier: Path, detection: Path, tmp_path: Path
-) -> None:
-    # the preset is the default with the added side (weight 1) and 4 nearby live scans; run
-    # end to end it casts both free spaces: never less evidence than the default, somewhere more
+def test_full_visibility_preset_is_the_default_with_both_seen_through_sides() -> None:
     args = _command_parser("detect").parse_args(
         [*REQUIRED["detect"], "--preset", "full-visibility"]
     )
@@ -57,15 +57,6 @@ def test_full_visibility_preset_adds_both_seen_through_sides(
     assert (config.wfm.evidence.seen_added, config.wfm.evidence.live_views) == (1.0, 4)
     rest = replace(config.wfm.evidence, seen_added=0.0, live_views=0)
     assert rest == DetectConfig().wfm.evidence
-    rc = main(
-        ["-q", "detect", str(stacks), "--live", LIVE, "--checkpoint", str(classifier),
-         "--out", str(tmp_path), "--live-every", "10", "--wfm-windows", "8", "--device", "cpu",
-         "--no-progress", "--preset", "full-visibility"]
-    )  # fmt: skip
-    assert rc == 0
-    full, base = Detection.load(tmp_path), Detection.load(detection)
-    assert np.array_equal(full.image_ids, base.image_ids)
-    assert (full.maps >= base.maps - 1e-5).all() and (full.maps > base.maps + 1e-3).any()
 
 
 def test_detect_dsl(stacks: Path, classifier: Path, tmp_path: Path) -> None:
