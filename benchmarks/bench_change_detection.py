@@ -241,6 +241,14 @@ def run_pair(
         out[name]["references"] = references(
             loc, x, truths, base, windows, cfg, refs, (views, free)
         )
+        if "twin-features" in out[name]:  # what the localizer's training adds (issue 17)
+            fig = out[name]["twin-features"]
+            mine = cell_level(DEFAULT_MAPS[(map_s, live_s, name)], truths, cells="occupied").ap
+            ref = cell_level(refs["untrained features"], truths, cells="occupied").ap
+            fig["versus"] = {"untrained features": ratio_of_means(
+                mine, ref, resamples=cfg.resamples, seed=cfg.seed).to_dict()}  # fmt: skip
+            print(f"  {name} twin-features x untrained features "
+                  f"{format_interval(fig['versus']['untrained features'])}", flush=True)  # fmt: skip
         if learned:
             windows = wfm_windows(WFMConfig(), ids, h, w)
             x = EvidenceInputs(
