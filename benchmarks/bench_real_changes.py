@@ -94,11 +94,12 @@ SETS: dict[str, tuple[str, str, str, list[int], list[int]]] = {
 METHODS = (
     "default (sim)", "untrained", "learned (sim)", "learned (own map)", "learned joint (own map)",
     "learned (untrained)", "default (sim) + live views", "learned (own map) + live views",
-    "twin pixels", "dufomap",
+    "default (sim) full-visibility", "twin pixels", "dufomap",
 )  # fmt: skip
 #: rows put over DUFOMap beside the default (the learned evidence and the live-view rows)
 OVER_DUFOMAP = ("learned (sim)", "learned (own map)", "learned joint (own map)", "learned (untrained)",
-           "default (sim) + live views", "learned (own map) + live views")  # fmt: skip
+           "default (sim) + live views", "learned (own map) + live views",
+           "default (sim) full-visibility")  # fmt: skip
 #: the seen-through evidence also reads what this many other live scans saw free (opt-in)
 LIVE_VIEWS = 4
 TWINS = 3  # map views compared (the map halves hold 3-6 scans)
@@ -239,6 +240,9 @@ def run_trial(
         ("default (sim) + live views", sim, replace(evidence, live_views=LIVE_VIEWS)),
         ("learned (own map) + live views", sim,
          replace(learned, model=str(own_net), live_views=LIVE_VIEWS)),
+        # + the added side too (--preset full-visibility)
+        ("default (sim) full-visibility", sim,
+         replace(evidence, seen_added=1.0, live_views=LIVE_VIEWS)),
     ]  # fmt: skip
     for method, loc, ev_cfg in runs:
         t0 = time.perf_counter()
