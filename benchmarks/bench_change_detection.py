@@ -29,12 +29,18 @@ import torch
 from diagnosis.change.detect import LiveConfig, live_indices
 from diagnosis.change.dsl import STRATEGIES, DSLConfig, run_dsl
 from diagnosis.change.fusion import FusionConfig, region_means
-from diagnosis.change.wfm import WFMConfig, wfm_windows
+from diagnosis.change.wfm import WFMConfig, wfm_preset, wfm_windows
 from diagnosis.demo import DemoConfig, descriptor_train_config, keyed, multimap_record
 from diagnosis.evidence.baselines import baseline_maps
 from diagnosis.evidence.engine import QueryResults
 from diagnosis.evidence.learn_change import CHANGE_NET_PRESETS, ChangeNetConfig, train_change_net
-from diagnosis.evidence.registry import EvidenceConfig, EvidenceInputs, ask, gather_evidence
+from diagnosis.evidence.registry import (
+    EvidenceConfig,
+    EvidenceInputs,
+    ask,
+    gather_evidence,
+    reads_live_free,
+)
 from diagnosis.evidence.twin import stack_twins, twin_difference
 from diagnosis.evidence.visibility import live_seen_free
 from diagnosis.localizer.classifier import ClassifierConfig, ClassifierLocalizer, build_model
@@ -92,9 +98,7 @@ VARIANTS: dict[str, WFMConfig] = {
     "twin-features-added": WFMConfig(evidence=EvidenceConfig(seen_added=ADDED_WEIGHT)),
     # + what nearby live scans saw free (a removed object hidden from one scan; issue 19)
     "twin-features-live4": WFMConfig(evidence=EvidenceConfig(live_views=4)),
-    "twin-features-added-live4": WFMConfig(
-        evidence=EvidenceConfig(seen_added=ADDED_WEIGHT, live_views=4)
-    ),  # both opt-in sides at once
+    "twin-features-added-live4": wfm_preset("full-visibility"),  # both opt-in sides at once
 }
 
 #: variants the DUFOMap peer rows are paired with besides the default evidence
@@ -208,7 +212,7 @@ def run_pair(
                 loc, images, torch.as_tensor(live.places[ids]), windows, mode, twins.views, res,
                 twin_free=twins.free,
             )  # fmt: skip
-            if wfm.evidence.live_views:
+            if reads_live_free(wfm.evidence):
                 x.live_free = live_free(wfm.evidence.live_views, wfm.evidence.seen_reach_m)
             if wfm.evidence.kind != "twin-features":
                 key = f"{name}_{wfm.mode}{wfm.mask_side}_{wfm.windows}_{wfm.seed}"

@@ -31,6 +31,7 @@ from bench_change_detection import ADDED_WEIGHT, prepare
 
 from diagnosis.change.multimap import change_amounts
 from diagnosis.change.multimap_ground import GroundMaps, ground_maps
+from diagnosis.change.wfm import wfm_preset
 from diagnosis.evidence.registry import EvidenceConfig
 from diagnosis.localizer.classifier import ClassifierLocalizer
 from diagnosis.localizer.maps import classifier_for_session
@@ -46,7 +47,7 @@ VARIANTS: dict[str, EvidenceConfig | None] = {
     "default": EvidenceConfig(),
     "added": EvidenceConfig(seen_added=ADDED_WEIGHT),
     "live4": EvidenceConfig(live_views=4),
-    "added-live4": EvidenceConfig(seen_added=ADDED_WEIGHT, live_views=4),
+    "added-live4": wfm_preset("full-visibility").evidence,
 }
 
 
@@ -128,19 +129,19 @@ def run_seed(work: Path, seed: int, variants: list[str], resamples: int) -> dict
         )
         for s in stacks.stacks
     }  # fmt: skip
-    truth = load_truth(work / "data")
     out: dict[str, Any] = {"seed": seed}
     for name in variants:
         kind = VARIANTS[name]
         maps = ground_maps(stacks, {s: (kind, None if kind is None else locs[s]) for s in locs})
         result = maps.table()
-        amounts = change_amounts(
-            truth, stacks.places, result.places, result.maps, result.query_session
-        )
-        others = [j for j, m in enumerate(result.maps) if m != result.query_session]
-        amount = amounts[:, others]
-        labels = amount > np.median(amount)
-        if "baselines" not in out:
+        if "baselines" not in out:  # the same places, maps and truth for every variant
+            amounts = change_amounts(
+                load_truth(work / "data"), stacks.places, result.places, result.maps,
+                result.query_session,
+            )  # fmt: skip
+            others = [j for j, m in enumerate(result.maps) if m != result.query_session]
+            amount = amounts[:, others]
+            labels = amount > np.median(amount)
             refs = {k: v[:, others] for k, v in baselines(maps).items()}
             out["baselines"] = {
                 k: average_precision(v.ravel(), labels.ravel()) for k, v in refs.items()

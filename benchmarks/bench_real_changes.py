@@ -53,11 +53,16 @@ import torch
 
 from diagnosis.change.dufomap import DUFOMAP_PRESETS, dufomap_changes
 from diagnosis.change.fusion import region_means
-from diagnosis.change.wfm import WFMConfig, wfm_windows
+from diagnosis.change.wfm import WFMConfig, wfm_preset, wfm_windows
 from diagnosis.demo import keyed
 from diagnosis.evidence.baselines import baseline_maps
 from diagnosis.evidence.learn_change import ChangeNetConfig, preset_config, train_change_net
-from diagnosis.evidence.registry import EvidenceConfig, EvidenceInputs, gather_evidence
+from diagnosis.evidence.registry import (
+    EvidenceConfig,
+    EvidenceInputs,
+    gather_evidence,
+    reads_live_free,
+)
 from diagnosis.evidence.twin import stack_twins, twin_difference
 from diagnosis.evidence.visibility import live_seen_free
 from diagnosis.localizer.classifier import ClassifierConfig, ClassifierLocalizer, build_model
@@ -242,7 +247,7 @@ def run_trial(
          replace(learned, model=str(own_net), live_views=LIVE_VIEWS)),
         # + the added side too (--preset full-visibility)
         ("default (sim) full-visibility", sim,
-         replace(evidence, seen_added=1.0, live_views=LIVE_VIEWS)),
+         replace(wfm_preset("full-visibility").evidence, twins=evidence.twins)),
     ]  # fmt: skip
     for method, loc, ev_cfg in runs:
         t0 = time.perf_counter()
@@ -250,7 +255,7 @@ def run_trial(
             loc, images, torch.zeros(len(ids), dtype=torch.long), windows, "keep", twins.views,
             live.bev.resolution_m, twin_free=twins.free,
         )  # fmt: skip
-        if ev_cfg.live_views:
+        if reads_live_free(ev_cfg):
             x.live_free = live_seen_free(live, ids, ev_cfg.live_views, ev_cfg.seen_reach_m)
         ev = gather_evidence(x, ev_cfg, wfm.fusion)
         maps[method], values[method] = ev.maps.numpy(), ev.values.numpy()

@@ -29,7 +29,7 @@ from diagnosis.change.dufomap import DufomapConfig
 from diagnosis.change.fusion import query_values
 from diagnosis.change.wfm import ChangeMaps, WFMConfig, check_image_size, detect_wfm
 from diagnosis.evidence.engine import localize
-from diagnosis.evidence.registry import EvidenceConfig, reads_twin_free
+from diagnosis.evidence.registry import EvidenceConfig, reads_live_free, reads_twin_free
 from diagnosis.evidence.twin import stack_twins
 from diagnosis.evidence.visibility import live_seen_free
 from diagnosis.localizer.protocol import Localizer
@@ -306,8 +306,8 @@ def _twin_images(
 
 def _live_free(stack: ImageStack, ids: np.ndarray, evidence: EvidenceConfig) -> torch.Tensor | None:
     """What the live images ``ids`` and their session's nearby scans saw free, when the
-    evidence reads it (``live_views`` with the seen-through evidence on); else None."""
-    if evidence.live_views == 0 or evidence.seen_through == 0 or stack.bev is None:
+    evidence reads it (:func:`~diagnosis.evidence.registry.reads_live_free`); else None."""
+    if not reads_live_free(evidence) or stack.bev is None:
         return None
     return live_seen_free(stack, ids, evidence.live_views, evidence.seen_reach_m)
 

@@ -38,7 +38,7 @@ from diagnosis.change.multimap import (
     flag_relative,
     held_out_queries,
 )
-from diagnosis.evidence.registry import EvidenceConfig, reads_twin_free
+from diagnosis.evidence.registry import EvidenceConfig, reads_live_free, reads_twin_free
 from diagnosis.localizer.protocol import Localizer
 from toolkit.core.config import check_fields, param
 from toolkit.core.errors import ConfigError
@@ -306,7 +306,7 @@ def ground_maps(
     maps = {}
     for name, (kind, loc) in evidence.items():
         live = None
-        if kind is not None and kind.live_views > 0 and kind.seen_through > 0:
+        if kind is not None and reads_live_free(kind):
             key = (kind.live_views, kind.seen_reach_m)
             if key not in free:
                 free[key] = live_seen_free(held.stack, held.indices, *key)

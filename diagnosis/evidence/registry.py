@@ -206,6 +206,13 @@ def _views(x: EvidenceInputs) -> torch.Tensor:
     return views
 
 
+def reads_live_free(config: EvidenceConfig) -> bool:
+    """Whether the evidence reads the live session's free space (``EvidenceInputs.live_free``,
+    from :func:`diagnosis.evidence.visibility.live_seen_free`): ``live_views`` with the
+    seen-through evidence on."""
+    return config.live_views > 0 and config.seen_through > 0
+
+
 def reads_twin_free(config: EvidenceConfig) -> bool:
     """Whether the evidence reads the map twins' own free space (``EvidenceInputs.twin_free``,
     from ``stack_twins(..., free=True)``): the added side of the seen-through evidence, or a
@@ -351,12 +358,12 @@ def twin_scores(x: EvidenceInputs, config: EvidenceConfig, d: torch.Tensor) -> E
     if config.seen_through > 0:  # what the live sensor saw through where the map stood
         from diagnosis.evidence.visibility import fuse_seen_through, removed_evidence
 
-        if config.live_views > 0 and x.live_free is None:
+        if reads_live_free(config) and x.live_free is None:
             raise ValueError(
                 f"evidence live_views {config.live_views} reads the live session's nearby "
                 "scans' free space: give EvidenceInputs.live_free (live_seen_free)"
             )
-        free = x.live_free if config.live_views > 0 else None
+        free = x.live_free if reads_live_free(config) else None
         removed = removed_evidence(
             x.images, views, x.resolution_m, reach_m=config.seen_reach_m, free=free
         )
