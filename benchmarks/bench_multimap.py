@@ -9,6 +9,11 @@ the pairs' (the maps other than the query's own season); its AP stands beside ra
 positive rate; the bar is 1.5x) and beside the best trivial baseline, each ratio with a
 bootstrap 95% interval over places (a place's pairs are drawn together).
 
+The learned variants (``learned-joint...``, :data:`bench_change_detection.LEARNED`) read one
+change network trained on the query season's map traversals (the held-out traversal, the
+queries, is never trained on; cached in ``work/nets`` as ``bench_change_detection.py`` caches
+it), through every map's twins: it compares a live image with map views, whatever their season.
+
 Trivial baselines, per pair: ``queries`` (the place's query count, the same for every map) and
 ``occupied`` (the area of the place's ground that the queries or the map's twins show occupied:
 what there is to change).
@@ -27,14 +32,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from bench_change_detection import ADDED_WEIGHT, prepare
+from bench_change_detection import ADDED_WEIGHT, LEARNED, learned_net, prepare
 
 from diagnosis.change.multimap import change_amounts
 from diagnosis.change.multimap_ground import GroundMaps, ground_maps
 from diagnosis.change.wfm import wfm_preset
+from diagnosis.evidence.learn_change import ChangeNetConfig, train_change_net
 from diagnosis.evidence.registry import EvidenceConfig
 from diagnosis.localizer.classifier import ClassifierLocalizer
 from diagnosis.localizer.maps import classifier_for_session
+from toolkit.core.config import from_dict
 from toolkit.core.io import write_json
 from toolkit.score.ap import average_precision
 from toolkit.score.bootstrap import format_interval, pooled_ap_ratio, ratio_of_means
@@ -49,6 +56,20 @@ VARIANTS: dict[str, EvidenceConfig | None] = {
     "live4": EvidenceConfig(live_views=4),
     "added-live4": wfm_preset("full-visibility").evidence,
 }
+#: learned evidence variants (their network trained per work folder, :func:`learned_evidence`)
+LEARNED_VARIANTS = ("learned-joint", "learned-joint-alone", "learned-joint-live4")
+
+
+def learned_evidence(work: Path, stacks: Any, variant: str) -> EvidenceConfig:
+    """The learned ``variant``'s evidence, its network trained on the map session's stack (the
+    same run folder, so the same cached weights, as ``bench_change_detection.py``'s)."""
+    trained, settings = learned_net(variant)
+    session = stacks.map_session
+    folder = work / "nets" / trained / session / "any"
+    model = train_change_net(
+        stacks.stacks[session], from_dict(ChangeNetConfig, LEARNED[trained]), folder
+    )
+    return EvidenceConfig(kind="learned", model=str(model), **settings)
 
 
 def baselines(maps: GroundMaps) -> dict[str, np.ndarray]:
@@ -131,7 +152,7 @@ def run_seed(work: Path, seed: int, variants: list[str], resamples: int) -> dict
     }  # fmt: skip
     out: dict[str, Any] = {"seed": seed}
     for name in variants:
-        kind = VARIANTS[name]
+        kind = learned_evidence(work, stacks, name) if name in LEARNED_VARIANTS else VARIANTS[name]
         maps = ground_maps(stacks, {s: (kind, None if kind is None else locs[s]) for s in locs})
         result = maps.table()
         if "baselines" not in out:  # the same places, maps and truth for every variant
@@ -166,7 +187,9 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 2])
     ap.add_argument("--work-root", type=Path, default=Path("runs/bench-change-detection"),
                     help="holds one s<seed> work folder per seed (bench_change_detection's)")  # fmt: skip
-    ap.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
+    ap.add_argument(
+        "--variants", nargs="+", choices=[*VARIANTS, *LEARNED_VARIANTS], default=list(VARIANTS)
+    )
     ap.add_argument("--resamples", type=int, default=1000)
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)

@@ -52,6 +52,7 @@ from toolkit.core.runfolder import (
     Overwrite,
     Run,
     describe_difference,
+    file_digest,
     fingerprint,
     key_difference,
     open_run,
@@ -109,14 +110,35 @@ RUNTIME_FIELDS = ("epochs", "device", "threads")
 def split_runtime(resolved: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
     """A resolved model config (with a ``train`` section) -> (comparable part, runtime part).
 
-    The comparable part goes into checkpoint headers and must match on ``--resume``.
+    The comparable part goes into checkpoint headers and must match on ``--resume``. A
+    ``weights`` file to start from (at any depth) is compared by its content
+    (``sha256:<hex>``), its path kept in the runtime part: the same start reached by another
+    path (a symlink, a moved folder) is the same run, new weights at the same path are not.
     """
     train = resolved.get("train", {})
-    comparable = {
-        **resolved,
-        "train": {k: v for k, v in train.items() if k not in RUNTIME_FIELDS},
-    }
-    return comparable, {k: train[k] for k in RUNTIME_FIELDS if k in train}
+    starts: dict[str, str] = {}
+    comparable = _weights_by_content(
+        {**resolved, "train": {k: v for k, v in train.items() if k not in RUNTIME_FIELDS}},
+        starts,
+    )
+    runtime = {k: train[k] for k in RUNTIME_FIELDS if k in train}
+    return comparable, {**runtime, "weights": starts} if starts else runtime
+
+
+def _weights_by_content(
+    config: dict[str, Any], starts: dict[str, str], at: str = ""
+) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in config.items():
+        name = f"{at}{key}"
+        if isinstance(value, dict):
+            out[key] = _weights_by_content(value, starts, f"{name}.")
+        elif key == "weights" and isinstance(value, str) and Path(value).is_file():
+            starts[name] = value
+            out[key] = f"sha256:{file_digest(value)}"
+        else:
+            out[key] = value
+    return out
 
 
 def process_device(config: TrainConfig, dist: Dist | None = None) -> torch.device:

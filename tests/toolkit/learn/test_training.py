@@ -139,6 +139,38 @@ class TestResumeSchedule:
             assert not same_key or _weights(fresh.last_path) == _weights(resumed.last_path)
             assert same_key
 
+    def test_a_start_is_its_weights_not_their_path(self, stacks: Path, tmp_path: Path) -> None:
+        """Regression: a fine-tune keyed by its base's path was retrained (and its finished run
+        replaced) when the same base was reached through a symlinked folder."""
+        import shutil
+
+        from diagnosis.localizer.train_classifier import train_classifier
+
+        def fine_tune(start: Path) -> Any:
+            config = tiny(weights=str(start), train={**TRAIN, "epochs": 1})
+            return train_classifier(stacks, tmp_path / "tuned", config, resume=True,
+                                    progress=False)  # fmt: skip
+
+        for seed in (0, 7):
+            one = tiny(train={**TRAIN, "epochs": 1, "seed": seed})
+            train_classifier(stacks, tmp_path / f"base{seed}", one, progress=False)
+        shutil.copytree(tmp_path / "base0", tmp_path / "start")
+        (tmp_path / "link").symlink_to(tmp_path / "start")
+        first = fine_tune(tmp_path / "start" / "best.safetensors")
+        stamp = first.best_path.stat().st_mtime_ns
+        again = fine_tune(tmp_path / "link" / "best.safetensors")
+        assert again.best_path.stat().st_mtime_ns == stamp  # reused, not retrained
+        header = read_header(again.best_path)
+        assert header["config"]["weights"].startswith("sha256:")
+        assert header["runtime"]["weights"] == {
+            "weights": str(tmp_path / "start" / "best.safetensors")
+        }
+        # other weights at the same path: another start, not the finished run
+        shutil.rmtree(tmp_path / "start")
+        shutil.copytree(tmp_path / "base7", tmp_path / "start")
+        with pytest.raises(ConfigError, match="weights"):
+            fine_tune(tmp_path / "start" / "best.safetensors")
+
 
 def _key(folder: Path) -> Any:
     return read_json(folder / "manifest.json")["fingerprint"]
