@@ -22,6 +22,7 @@ Reuses ``bench_change_detection.py``'s work folders (world, stacks, classifier):
 
     python benchmarks/bench_multimap.py --seeds 0 2
     python benchmarks/bench_multimap.py --seeds 2 --work-root /tmp --variants default live4
+    python benchmarks/bench_multimap.py --seeds 3 --variants learned-joint learned-joint-alone
 """
 
 from __future__ import annotations
