@@ -172,6 +172,24 @@ class TestResumeSchedule:
             fine_tune(tmp_path / "start" / "best.safetensors")
 
 
+def test_a_nested_start_is_compared_by_content(tmp_path: Path) -> None:
+    """The descriptor's backbone weights (``model.weights``) the same way as a classifier's."""
+    from toolkit.learn.training import split_runtime
+
+    (tmp_path / "a.pt").write_bytes(b"one")
+    (tmp_path / "b.pt").write_bytes(b"one")
+    (tmp_path / "c.pt").write_bytes(b"two")
+
+    def split(path: str) -> Any:
+        return split_runtime({"model": {"weights": path}, "train": {"epochs": 3, "lr": 0.1}})
+
+    (same, runtime), (twin, _), (other, _) = (split(str(tmp_path / f"{n}.pt")) for n in "abc")
+    assert same == twin != other
+    assert same["train"] == {"lr": 0.1} and runtime["epochs"] == 3
+    assert runtime["weights"] == {"model.weights": str(tmp_path / "a.pt")}
+    assert split("")[0]["model"]["weights"] == ""  # no start: nothing to compare
+
+
 def _key(folder: Path) -> Any:
     return read_json(folder / "manifest.json")["fingerprint"]
 
