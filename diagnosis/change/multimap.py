@@ -12,7 +12,9 @@ demo, ``mapdiag multimap`` and the notebooks; :func:`multimap_run` is the comman
 ``--out`` is a run folder (:func:`toolkit.core.runfolder.open_run`, kind ``multimap``: locked,
 keyed by the configuration, the sessions, the query and the base classifier's content,
 committed last), so another configuration into the same folder is refused unless
-``overwrite``, and a rerun of the same one reads the result back.
+``overwrite``, and a rerun of the same one reads the result back. ``by="evidence"`` (issue 19)
+answers with change evidence instead of localization, on each place's own ground
+(:mod:`diagnosis.change.multimap_ground`).
 """
 
 from __future__ import annotations
@@ -20,12 +22,13 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal, get_args
 
 import numpy as np
 import torch
 
 from diagnosis.evidence.engine import run_queries
+from diagnosis.evidence.registry import EvidenceConfig
 from diagnosis.localizer.protocol import Localizer
 from toolkit.core.config import check_fields, param, to_dict
 from toolkit.core.errors import ConfigError
@@ -42,6 +45,9 @@ if TYPE_CHECKING:
 #: The run-folder kind of ``mapdiag multimap``'s output (:func:`multimap_run`).
 MULTIMAP_KIND = "multimap"
 RESULT = "multimap.json"
+#: what each map answers (:func:`diagnose_maps`)
+By = Literal["localization", "evidence", "pixels"]
+BY: tuple[str, ...] = get_args(By)
 
 
 @dataclass(frozen=True)
@@ -177,6 +183,8 @@ def diagnose_maps(
     query: str | None = None,
     finetune_epochs: int = 2,
     config: MultiMapConfig | None = None,
+    by: By = "localization",
+    evidence: EvidenceConfig | None = None,
     device: str = "auto",
     progress: bool = True,
 ) -> MultiMapResult:
@@ -192,13 +200,26 @@ def diagnose_maps(
         query: the query session (default: the held-out traversal of the stacks' map session,
             which no classifier trained on); the map session's name means its held-out part.
         finetune_epochs: epochs of each fine-tuning.
+        by: what each map answers: ``localization`` (its classifier's top-1, the seed's),
+            ``evidence`` (the change ``evidence`` of the queries against the map's own twins,
+            through its classifier, on each place's own ground:
+            :func:`diagnosis.change.multimap_ground.ground_diagnosis`) or ``pixels`` (the raw
+            twin pixel difference there, no classifier).
+        evidence: ``by="evidence"``'s kind (default: the default evidence).
     """
+    from diagnosis.change.multimap_ground import ground_diagnosis
     from diagnosis.localizer.classifier import ClassifierLocalizer
     from diagnosis.localizer.maps import classifier_for_session
 
+    if by not in BY:
+        raise ConfigError(f"by must be one of {BY} (got {by!r})")
     stacks = stacks if isinstance(stacks, PreprocessResult) else open_stacks(stacks)
     names = _sessions(stacks, sessions)
     held_out = held_out_queries(stacks, query)
+    if by == "pixels":
+        result = ground_diagnosis(stacks, {s: (None, None) for s in names}, query=query,
+                                  config=config)  # fmt: skip
+        return _written(result, run_dir)
     locs: dict[str, Localizer] = {}
     for session in names:
         path = classifier_for_session(
@@ -206,63 +227,22 @@ def diagnose_maps(
             epochs=finetune_epochs, progress=progress,
         )  # fmt: skip
         locs[session] = ClassifierLocalizer.load(path, device)
+    if by == "evidence":
+        kind = evidence or EvidenceConfig()
+        result = ground_diagnosis(stacks, {s: (kind, locs[s]) for s in names}, query=query,
+                                  config=config)  # fmt: skip
+        return _written(result, run_dir)
     images = torch.from_numpy(held_out.stack.float_images(held_out.indices))
     result = mutual_diagnosis(locs, images, held_out.stack.places[held_out.indices], config)
     result.query_set = held_out.name
+    return _written(result, run_dir)
+
+
+def _written(result: MultiMapResult, run_dir: str | Path) -> MultiMapResult:
     write_json(
         Path(run_dir) / RESULT, {**result.to_dict(), "consistent": result.consistent.tolist()}
     )
     return result
-
-
-def evidence_diagnosis(
-    stacks: PreprocessResult,
-    models: Mapping[str, str | Path],
-    *,
-    query: str | None = None,
-    twins: int = 5,
-    config: MultiMapConfig | None = None,
-) -> MultiMapResult:
-    """Mutual diagnosis by change evidence instead of localization (issue 19): the query images
-    against each map's own twins through that map's change network (evidence kind
-    ``learned``; ``models``: map session -> its weights file, trained on that session alone).
-    A (place, map) pair's inconsistency is the mean over the place's queries of the image's
-    evidence (its mean over occupied pixels); a pair is flagged when that exceeds
-    ``flag_threshold`` times the largest pair's. ``consistent`` is True where a query's
-    evidence against the map is at most the median over maps."""
-    from diagnosis.change.fusion import FusionConfig
-    from diagnosis.evidence.registry import (
-        EvidenceConfig,
-        EvidenceInputs,
-        gather_evidence,
-        reads_twin_free,
-    )  # fmt: skip
-    from diagnosis.evidence.twin import stack_twins
-
-    config = config or MultiMapConfig()
-    names = _sessions(stacks, list(models))
-    if len(names) < 2:
-        raise ConfigError(f"mutual diagnosis needs at least two maps, got {names}")
-    held = held_out_queries(stacks, query)
-    images = torch.from_numpy(held.stack.float_images(held.indices))
-    poses, targets = held.stack.poses[held.indices], held.stack.places[held.indices]
-    _, h, w = images.shape[1:]
-    whole = torch.tensor([[0, 0, h, w]]).expand(len(images), 1, 4).clone()
-    scores = []
-    for name in names:
-        cfg = EvidenceConfig(kind="learned", model=str(models[name]), twins=twins)
-        view = stack_twins(images, poses, stacks.stacks[name], twins, free=reads_twin_free(cfg))
-        x = EvidenceInputs(None, images, torch.as_tensor(targets), whole, "keep", view.views,  # type: ignore[arg-type]
-                           stacks.stacks[name].bev.resolution_m, twin_free=view.free)  # type: ignore[union-attr]  # fmt: skip
-        scores.append(gather_evidence(x, cfg, FusionConfig()).values[:, 0].numpy())
-    score = np.stack(scores, axis=1)  # [Q, N]
-    places, inverse, counts = np.unique(targets, return_inverse=True, return_counts=True)
-    table = np.zeros((len(places), len(names)))
-    np.add.at(table, inverse, score)
-    table /= counts[:, None]
-    flagged = flag_relative(table, places, counts, names, config)
-    consistent = score <= np.median(score, axis=1, keepdims=True)
-    return MultiMapResult(names, places, consistent, table, counts, flagged, held.name)
 
 
 def held_out_queries(stacks: PreprocessResult, query: str | None = None) -> QuerySet:
@@ -314,6 +294,8 @@ def multimap_run(
     query: str | None = None,
     finetune_epochs: int = 2,
     config: MultiMapConfig | None = None,
+    by: By = "localization",
+    evidence: EvidenceConfig | None = None,
     overwrite: Overwrite = False,
     device: str = "auto",
     progress: bool = True,
@@ -337,6 +319,9 @@ def multimap_run(
         "classifier_sha256": file_digest(classifier),
         "stacks": str(stacks.out.resolve()),
     }
+    if by != "localization":  # the seed's answers keep the key they always had
+        key["by"] = by
+        key["evidence"] = to_dict(evidence or EvidenceConfig()) if by == "evidence" else None
     inputs = {
         "stacks": content_id(stacks.out, PREPROCESS_KIND),
         "sessions": {name: stacks.stacks[name].content for name in names},
@@ -351,7 +336,8 @@ def multimap_run(
         run.begin()
         result = diagnose_maps(
             stacks, classifier, out, sessions=names, query=query,
-            finetune_epochs=finetune_epochs, config=config, device=device, progress=progress,
+            finetune_epochs=finetune_epochs, config=config, by=by, evidence=evidence,
+            device=device, progress=progress,
         )  # fmt: skip
         run.commit(files=[RESULT])
     return result

@@ -169,22 +169,57 @@ def test_result_reads_back_from_its_json() -> None:
     assert back.query_session == "a"
 
 
-def test_evidence_diagnosis_table(tiny_stacks: Path, tmp_path: Path) -> None:
-    """Issue 19: each map's twins against the query images through a change network; one
-    row per place the queries visit, one column per map, each the mean image evidence."""
-    from diagnosis.change.multimap import evidence_diagnosis
+def test_multimap_by_evidence(
+    tiny_stacks: Path,
+    tiny_classifier_run: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """Issue 19: ``--by evidence`` scores each map by the queries' change evidence against its
+    own twins (here a change network's) on each place's ground, the same table as the library's
+    :func:`~diagnosis.change.multimap_ground.ground_diagnosis`; ``--by pixels`` needs no
+    classifier; an ``--evidence-*`` flag without ``--by evidence`` is refused by name."""
+    import diagnosis.localizer.maps
+    from diagnosis.change.multimap import MultiMapResult
+    from diagnosis.change.multimap_ground import ground_diagnosis
     from diagnosis.evidence.learn_change import ChangeNetConfig, train_change_net
-    from toolkit.core.errors import ConfigError
+    from diagnosis.evidence.registry import EvidenceConfig
+    from diagnosis.localizer.classifier import ClassifierLocalizer
+    from toolkit.core.io import read_json
     from toolkit.image.preprocess import open_stacks
 
+    monkeypatch.setattr(
+        diagnosis.localizer.maps, "classifier_for_session", lambda _s, base, *a, **k: base
+    )
     stacks = open_stacks(tiny_stacks)
     tiny = ChangeNetConfig(steps=2, batch=2, channels=4, dim=4, donors=5)
     model = train_change_net(stacks.stacks[stacks.map_session], tiny, tmp_path / "net")
     maps = list(stacks.stacks)[:3]
-    result = evidence_diagnosis(stacks, {m: model for m in maps}, twins=2)
-    assert result.maps == maps and result.query_set.endswith("held-out")
-    assert result.inconsistency.shape == (len(result.places), len(maps))
-    assert np.isfinite(result.inconsistency).all() and (result.inconsistency >= 0).all()
-    assert result.consistent.shape == (result.counts.sum(), len(maps))
-    with pytest.raises(ConfigError, match="at least two maps"):
-        evidence_diagnosis(stacks, {maps[0]: model})
+    ckpt = tiny_classifier_run / "best.safetensors"
+    args = ("--sessions", *maps, "--by", "evidence", "--evidence-kind", "learned",
+            "--evidence-model", str(model))  # fmt: skip
+    assert _multimap(tiny_stacks, ckpt, tmp_path / "ev", *args) == 0
+    got = MultiMapResult.from_dict(read_json(tmp_path / "ev" / "multimap.json"))
+    loc = ClassifierLocalizer.load(ckpt, "cpu")
+    kind = EvidenceConfig(kind="learned", model=str(model))
+    want = ground_diagnosis(stacks, {m: (kind, loc) for m in maps})
+    assert got.maps == maps and got.query_set.endswith("held-out")
+    assert np.array_equal(got.places, want.places)
+    assert np.allclose(got.inconsistency, want.inconsistency, rtol=1e-5)
+    assert (got.inconsistency >= 0).all() and got.inconsistency.max() > 0
+    assert got.flagged == want.flagged
+    capsys.readouterr()
+    # the raw twin pixels: no classifier is loaded
+    monkeypatch.setattr(ClassifierLocalizer, "load", None)
+    assert _multimap(tiny_stacks, ckpt, tmp_path / "px", "--sessions", *maps, "--by", "pixels") == 0
+    pixels = MultiMapResult.from_dict(read_json(tmp_path / "px" / "multimap.json"))
+    assert np.allclose(
+        pixels.inconsistency,
+        ground_diagnosis(stacks, {m: (None, None) for m in maps}).inconsistency,
+    )
+    # an evidence flag the localization answers would not read
+    assert _multimap(tiny_stacks, ckpt, tmp_path / "no", "--evidence-live-views", "4") == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--evidence-live-views" in err and "--by evidence" in err
+    assert not (tmp_path / "no").exists()
