@@ -121,8 +121,10 @@ def season_table(
 
 
 def render_table(table: dict[str, Any]) -> str:
-    """One line per yaw and query set: recall@1 (%) [95% interval] of each method (the caller
-    prints it: library code does not talk to the terminal)."""
+    """One line per yaw and query set: recall@1 (%) [95% interval] of each method, then the
+    descriptor minus each other method on the same queries (points, paired 95% interval: the
+    figure issue 17's bars compare). The caller prints it: library code does not talk to the
+    terminal."""
     lines = []
     for yaw, sets in table.items():
         for name, methods in sets.items():
@@ -132,4 +134,26 @@ def render_table(table: dict[str, Any]) -> str:
                 for m, r in methods.items()
             )
             lines.append(f"yaw {yaw:>4} deg  {name:<22} {cells}")
+            gains = paired_gains(methods)
+            if gains:
+                shown = "  ".join(
+                    f"descriptor - {m} {g['value']:+.1f} [{g['low']:+.1f}, {g['high']:+.1f}]"
+                    for m, g in gains.items()
+                )  # fmt: skip
+                lines.append(f"{'':>14}{'':<23}{shown}")
     return "\n".join(lines)
+
+
+def paired_gains(methods: dict[str, Any]) -> dict[str, dict[str, float]]:
+    """The descriptor's R@1 minus each other method's on the same queries, in points, with
+    its paired-bootstrap 95% interval (:func:`toolkit.score.bootstrap.mean_difference`)."""
+    from toolkit.score.bootstrap import mean_difference
+
+    if "descriptor" not in methods:
+        return {}
+    mine = 100.0 * np.asarray(methods["descriptor"]["hits"], dtype=float)
+    return {
+        m: mean_difference(mine, 100.0 * np.asarray(r["hits"], dtype=float)).to_dict()
+        for m, r in methods.items()
+        if m != "descriptor" and len(r["hits"]) == len(mine) and len(mine)
+    }

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from diagnosis.localizer.season_table import render_table, season_table
+from diagnosis.localizer.season_table import paired_gains, render_table, season_table
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +47,13 @@ def test_every_set_and_method_with_intervals_and_yaws(
         assert table["180"][name]["Scan Context"]["hits"] == sets[name]["Scan Context"]["hits"]
     assert len(cache) == 8 and (tmp_path / "t.json").exists()
     print(render_table(table))
-    assert "Scan Context" in capsys.readouterr().out
+    assert "descriptor - Scan Context" in capsys.readouterr().out
+    # the paired gain is the difference of the recalls, its interval around it
+    for methods in sets.values():
+        for m, g in paired_gains(methods).items():
+            want = methods["descriptor"]["recall"]["value"] - methods[m]["recall"]["value"]
+            assert g["value"] == pytest.approx(want)
+            assert g["low"] <= g["value"] <= g["high"]
 
 
 def test_each_checkpoint_of_a_run_gets_its_own_index(tmp_path: Path) -> None:
@@ -61,3 +67,17 @@ def test_each_checkpoint_of_a_run_gets_its_own_index(tmp_path: Path) -> None:
     assert default_index_dir(run / "best.safetensors", "S") != default_index_dir(
         run / "epoch3.safetensors", "S"
     )
+
+
+def test_paired_gains_known_answer() -> None:
+    """Four queries, the descriptor finds one more than raw BEV: +25 points; a method scored on
+    other queries (another count) is not paired."""
+    methods = {
+        "descriptor": {"hits": [True, True, False, False]},
+        "raw BEV": {"hits": [True, False, False, False]},
+        "other": {"hits": [True]},
+    }
+    gains = paired_gains(methods)
+    assert set(gains) == {"raw BEV"}
+    assert gains["raw BEV"]["value"] == pytest.approx(25.0)
+    assert paired_gains({"raw BEV": {"hits": [True]}}) == {}
