@@ -109,23 +109,29 @@ def _multimap(stacks: Path, classifier: Path, out: Path, *extra: str) -> int:
     )  # fmt: skip
 
 
+@pytest.fixture
+def base_classifiers(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every map's classifier is the base one: no fine-tuning (what is tested is not it)."""
+    import diagnosis.localizer.maps
+
+    monkeypatch.setattr(
+        diagnosis.localizer.maps, "classifier_for_session", lambda _s, base, *a, **k: base
+    )
+
+
 def test_multimap_out_is_a_run_folder(
     tiny_stacks: Path,
     tiny_classifier_run: Path,
     tmp_path: Path,
+    base_classifiers: None,
     monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
     """``multimap`` into the same ``--out`` with other sessions replaced ``multimap.json``
     (no manifest, no lock). Now: keyed, committed, refused unless --overwrite, reused."""
     import diagnosis.change.multimap as multimap
-    import diagnosis.localizer.maps
     from toolkit.core.runfolder import read_manifest
 
-    # every map's classifier is the base one: no fine-tuning (the folder is what is tested)
-    monkeypatch.setattr(
-        diagnosis.localizer.maps, "classifier_for_session", lambda _s, base, *a, **k: base
-    )
     calls = []
     real = multimap.diagnose_maps
 
@@ -173,6 +179,7 @@ def test_multimap_by_evidence(
     tiny_stacks: Path,
     tiny_classifier_run: Path,
     tmp_path: Path,
+    base_classifiers: None,
     monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
@@ -180,7 +187,6 @@ def test_multimap_by_evidence(
     own twins (here a change network's) on each place's ground, the same table as the library's
     :func:`~diagnosis.change.multimap_ground.ground_diagnosis`; ``--by pixels`` needs no
     classifier; an ``--evidence-*`` flag without ``--by evidence`` is refused by name."""
-    import diagnosis.localizer.maps
     from diagnosis.change.multimap import MultiMapResult
     from diagnosis.change.multimap_ground import ground_diagnosis
     from diagnosis.evidence.learn_change import ChangeNetConfig, train_change_net
@@ -189,9 +195,6 @@ def test_multimap_by_evidence(
     from toolkit.core.io import read_json
     from toolkit.image.preprocess import open_stacks
 
-    monkeypatch.setattr(
-        diagnosis.localizer.maps, "classifier_for_session", lambda _s, base, *a, **k: base
-    )
     stacks = open_stacks(tiny_stacks)
     tiny = ChangeNetConfig(steps=2, batch=2, channels=4, dim=4, donors=5)
     model = train_change_net(stacks.stacks[stacks.map_session], tiny, tmp_path / "net")
