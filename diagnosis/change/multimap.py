@@ -207,7 +207,7 @@ def diagnose_maps(
             twin pixel difference there, no classifier).
         evidence: ``by="evidence"``'s kind (default: the default evidence).
     """
-    from diagnosis.change.multimap_ground import ground_diagnosis
+    from diagnosis.change.multimap_ground import GroundConfig, ground_diagnosis
     from diagnosis.localizer.classifier import ClassifierLocalizer
     from diagnosis.localizer.maps import classifier_for_session
 
@@ -215,7 +215,7 @@ def diagnose_maps(
         raise ConfigError(f"by must be one of {BY} (got {by!r})")
     stacks = stacks if isinstance(stacks, PreprocessResult) else open_stacks(stacks)
     names = _sessions(stacks, sessions)
-    held_out = held_out_queries(stacks, query)
+    held_out = held_out_queries(stacks, query)  # an unknown query is refused before training
     if by == "pixels":
         result = ground_diagnosis(stacks, {s: (None, None) for s in names}, query=query,
                                   config=config)  # fmt: skip
@@ -230,7 +230,7 @@ def diagnose_maps(
     if by == "evidence":
         kind = evidence or EvidenceConfig()
         result = ground_diagnosis(stacks, {s: (kind, locs[s]) for s in names}, query=query,
-                                  config=config)  # fmt: skip
+                                  ground=GroundConfig(twins=kind.twins), config=config)  # fmt: skip
         return _written(result, run_dir)
     images = torch.from_numpy(held_out.stack.float_images(held_out.indices))
     result = mutual_diagnosis(locs, images, held_out.stack.places[held_out.indices], config)

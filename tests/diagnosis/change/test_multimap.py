@@ -188,7 +188,7 @@ def test_multimap_by_evidence(
     :func:`~diagnosis.change.multimap_ground.ground_diagnosis`; ``--by pixels`` needs no
     classifier; an ``--evidence-*`` flag without ``--by evidence`` is refused by name."""
     from diagnosis.change.multimap import MultiMapResult
-    from diagnosis.change.multimap_ground import ground_diagnosis
+    from diagnosis.change.multimap_ground import GroundConfig, ground_diagnosis
     from diagnosis.evidence.learn_change import ChangeNetConfig, train_change_net
     from diagnosis.evidence.registry import EvidenceConfig
     from diagnosis.localizer.classifier import ClassifierLocalizer
@@ -201,12 +201,14 @@ def test_multimap_by_evidence(
     maps = list(stacks.stacks)[:3]
     ckpt = tiny_classifier_run / "best.safetensors"
     args = ("--sessions", *maps, "--by", "evidence", "--evidence-kind", "learned",
-            "--evidence-model", str(model))  # fmt: skip
+            "--evidence-model", str(model), "--evidence-twins", "2")  # fmt: skip
     assert _multimap(tiny_stacks, ckpt, tmp_path / "ev", *args) == 0
     got = MultiMapResult.from_dict(read_json(tmp_path / "ev" / "multimap.json"))
     loc = ClassifierLocalizer.load(ckpt, "cpu")
-    kind = EvidenceConfig(kind="learned", model=str(model))
-    want = ground_diagnosis(stacks, {m: (kind, loc) for m in maps})
+    kind = EvidenceConfig(kind="learned", model=str(model), twins=2)
+    want = ground_diagnosis(stacks, {m: (kind, loc) for m in maps}, ground=GroundConfig(twins=2))
+    other = ground_diagnosis(stacks, {m: (kind, loc) for m in maps})  # the twins asked for count
+    assert not np.allclose(other.inconsistency, want.inconsistency)
     assert got.maps == maps and got.query_set.endswith("held-out")
     assert np.array_equal(got.places, want.places)
     assert np.allclose(got.inconsistency, want.inconsistency, rtol=1e-5)
