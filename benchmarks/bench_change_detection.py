@@ -379,6 +379,18 @@ def learned_net(variant: str) -> tuple[str, dict[str, Any]]:
     return LEARNED_FUSED.get(variant, (variant, {}))
 
 
+def learned_model(
+    work: Path, trained: str, stack: Any, localizer: Any = None, pair: str = ""
+) -> Path:
+    """The LEARNED network ``trained`` on ``stack``'s weights file, cached in
+    ``work/nets/<trained>/<session>/any`` (a head on the localizer's features: one per
+    localizer and ``pair``, in ``.../<pair>``)."""
+    net = from_dict(ChangeNetConfig, LEARNED[trained])
+    head = net.backbone == "head"
+    folder = work / "nets" / trained / stack.session / (pair if head else "any")
+    return train_change_net(stack, net, folder, localizer=localizer if head else None)
+
+
 def learned_rows(
     work: Path, map_s: str, name: str, mstack: Any, x: EvidenceInputs, truths: list,
     base: Any, cfg: ProtocolConfig, variants: tuple[str, ...], refs: dict[str, np.ndarray],
@@ -390,11 +402,8 @@ def learned_rows(
     out: dict[str, Any] = {}
     for variant in variants:
         trained, settings = learned_net(variant)
-        net = from_dict(ChangeNetConfig, LEARNED[trained])
-        head = net.backbone == "head"
-        folder = work / "nets" / trained / mstack.session / (f"{name}-{map_s}" if head else "any")
         start = time.perf_counter()
-        model = train_change_net(mstack, net, folder, localizer=x.localizer if head else None)
+        model = learned_model(work, trained, mstack, x.localizer, f"{name}-{map_s}")
         took = time.perf_counter() - start
         evidence = EvidenceConfig(kind="learned", model=str(model), **settings)
         ev = gather_evidence(x, evidence, FusionConfig())

@@ -33,16 +33,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from bench_change_detection import ADDED_WEIGHT, LEARNED, learned_net, prepare
+from bench_change_detection import ADDED_WEIGHT, learned_model, learned_net, prepare
 
 from diagnosis.change.multimap import change_amounts
 from diagnosis.change.multimap_ground import GroundMaps, ground_maps
 from diagnosis.change.wfm import wfm_preset
-from diagnosis.evidence.learn_change import ChangeNetConfig, train_change_net
 from diagnosis.evidence.registry import EvidenceConfig
 from diagnosis.localizer.classifier import ClassifierLocalizer
 from diagnosis.localizer.maps import classifier_for_session
-from toolkit.core.config import from_dict
 from toolkit.core.io import write_json
 from toolkit.score.ap import average_precision
 from toolkit.score.bootstrap import format_interval, pooled_ap_ratio, ratio_of_means
@@ -63,13 +61,9 @@ LEARNED_VARIANTS = ("learned-joint", "learned-joint-alone", "learned-joint-live4
 
 def learned_evidence(work: Path, stacks: Any, variant: str) -> EvidenceConfig:
     """The learned ``variant``'s evidence, its network trained on the map session's stack (the
-    same run folder, so the same cached weights, as ``bench_change_detection.py``'s)."""
+    same cached weights as ``bench_change_detection.py``'s)."""
     trained, settings = learned_net(variant)
-    session = stacks.map_session
-    folder = work / "nets" / trained / session / "any"
-    model = train_change_net(
-        stacks.stacks[session], from_dict(ChangeNetConfig, LEARNED[trained]), folder
-    )
+    model = learned_model(work, trained, stacks.stacks[stacks.map_session])
     return EvidenceConfig(kind="learned", model=str(model), **settings)
 
 
