@@ -20,7 +20,7 @@ from torch.nn.parallel import DistributedDataParallel
 from diagnosis.localizer.classifier import ClassifierConfig, build_model
 from toolkit.core.config import to_dict
 from toolkit.core.errors import DatasetError
-from toolkit.core.runfolder import Overwrite
+from toolkit.core.runfolder import Overwrite, file_digest
 from toolkit.image.places import PlaceTable
 from toolkit.image.preprocess import PreprocessResult, open_stacks
 from toolkit.learn import augment
@@ -233,6 +233,7 @@ def train_classifier(
         "input_shape": list(task.shape),
         "inputs": stack_inputs(stack, data.places),
         "training_data": {"session": name, "stack": stack.content},
+        "weights": file_digest(config.weights) if config.weights else None,
         "stacks": str(stacks.out),
         "map_session": name,
         **data.places.to_header(),
