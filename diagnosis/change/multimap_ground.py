@@ -1,9 +1,10 @@
 """Multi-map diagnosis from evidence restricted to each place's own ground (issue 19).
 
 A query image spans 76.8 m, about twice its place's cell, so the mean evidence over the whole
-image (the first evidence-based form, since removed: AP 0.473 on seed 0) mixes the change of
-neighbouring places into the query's own. Here every pixel goes to the world through its
-query's pose and takes the place whose cell holds its centre (:meth:`toolkit.image.places.PlaceTable.labels`);
+image (the first evidence-based form, since removed; for twin-features: AP 0.473 on seed 0)
+mixes the change of neighbouring places into the query's own. Here every pixel goes to the
+world through its query's pose and takes the place whose cell holds its centre
+(:meth:`toolkit.image.places.PlaceTable.labels`);
 a (place, map) pair's score gathers only the pixels on that place's ground, from every query
 whose image reaches it, like the truth (:func:`~diagnosis.change.multimap.change_amounts`)
 gathers only the objects whose centre lies in the cell.
